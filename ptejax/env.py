@@ -1,0 +1,376 @@
+"""The bimanual block-sorting environment: functional, unbatched, MJX physics.
+
+`sys = make(EnvConfig(...))`, `state = reset(sys, key)`, `state = step(sys, state, action)`;
+`jax.vmap` over keys / states for batches. Control runs at `ctrl_hz`; physics substeps
+and the pose controller (ptejax.control) run inside `step`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from ptejax import control, scene
+from ptejax.control import ACTION_DIM, ACTION_LAYOUT, ControlConfig
+
+TASKS = {"single": 1, "four": 4}
+CONDITIONS = ("basic", "swapped", "lights_off", "both")
+FAILURES = ("none", "dropped", "wrong_box", "timeout")
+YELLOW, BLUE = 0, 1
+BLOCK_FEATURES = 6  # per block in obs["state"]: pos (3), cos 2yaw, sin 2yaw, is_blue
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static environment settings (hashable; static under jit)."""
+
+    task: str = "single"
+    ctrl_hz: float = 20.0
+    max_seconds: float | None = None  # None: 15 s for single, 60 s for four
+    image_hw: tuple[int, int] | None = None  # per-eye (H, W) of obs["images"]; None: state only
+    control: ControlConfig = ControlConfig()
+    home_height: float = 0.20  # TCP height of the rest pose (m)
+
+    def __post_init__(self):
+        if self.task not in TASKS:
+            raise ValueError(f"task={self.task!r}: allowed {sorted(TASKS)}")
+        if not 1.0 <= self.ctrl_hz <= 200.0:
+            raise ValueError(f"ctrl_hz={self.ctrl_hz}: allowed [1, 200]")
+        sub = 1.0 / (self.ctrl_hz * 0.005)
+        if abs(sub - round(sub)) > 1e-6:
+            raise ValueError(f"ctrl_hz={self.ctrl_hz}: 1/ctrl_hz must be a multiple of the 5 ms physics step")
+        if self.max_seconds is not None and self.max_seconds <= 0:
+            raise ValueError(f"max_seconds={self.max_seconds}: must be > 0")
+        if self.image_hw is not None and (len(self.image_hw) != 2 or min(self.image_hw) < 4):
+            raise ValueError(f"image_hw={self.image_hw}: expected (H, W) with H, W >= 4")
+
+    @property
+    def n_blocks(self) -> int:
+        return TASKS[self.task]
+
+    @property
+    def ctrl_dt(self) -> float:
+        return 1.0 / self.ctrl_hz
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.ctrl_dt / 0.005))
+
+    @property
+    def max_steps(self) -> int:
+        secs = self.max_seconds or (15.0 if self.task == "single" else 60.0)
+        return int(round(secs * self.ctrl_hz))
+
+    @property
+    def state_dim(self) -> int:
+        return BLOCK_FEATURES * self.n_blocks + 2
+
+
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["model", "home_qpos", "rgba"],
+                   meta_fields=["cfg", "idx"])
+@dataclasses.dataclass(frozen=True)
+class Sys:
+    """Everything constant during an episode: the MJX model (pytree) and static ids."""
+
+    model: mjx.Model
+    home_qpos: jax.Array  # (nq,) rest pose with blocks parked
+    rgba: jax.Array  # (ngeom, 4) default colours
+    cfg: EnvConfig
+    idx: scene.Index
+
+
+@functools.partial(jax.tree_util.register_dataclass, data_fields=[
+    "data", "q_ref", "finger_ref", "target", "t", "block_color", "swapped", "lights_off",
+    "sorted", "wrong", "dropped", "success", "done", "success_time", "failure", "bad_action",
+    "obs"], meta_fields=[])
+@dataclasses.dataclass(frozen=True)
+class State:
+    """Dynamic state of one episode."""
+
+    data: mjx.Data
+    q_ref: jax.Array  # (2, 6) joint references of the servos
+    finger_ref: jax.Array  # (2,) finger references (m)
+    target: jax.Array  # (26,) last sanitised action
+    t: jax.Array  # () control steps taken
+    block_color: jax.Array  # (N,) YELLOW or BLUE
+    swapped: jax.Array  # () bool: yellow box on the left
+    lights_off: jax.Array  # () bool
+    sorted: jax.Array  # (N,) bool: resting, released, in its colour's box
+    wrong: jax.Array  # (N,) bool: resting, released, in the other box
+    dropped: jax.Array  # (N,) bool: fell off the table
+    success: jax.Array  # () bool
+    done: jax.Array  # () bool
+    success_time: jax.Array  # () seconds to success (inf until then)
+    failure: jax.Array  # () index into FAILURES
+    bad_action: jax.Array  # () bool: a non-finite action was received (and replaced)
+    obs: dict
+
+    def replace(self, **kw) -> "State":
+        return dataclasses.replace(self, **kw)
+
+
+# ----------------------------------------------------------------------------- construction
+
+def _home_qpos(model: mujoco.MjModel, idx: scene.Index, height: float) -> np.ndarray:
+    """Rest pose by damped least squares on the CPU: TCP above the table, gripper down, open."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = model.qpos0
+    for a in range(2):
+        qa = list(idx.arm_qpos[a])
+        data.qpos[qa] = [0.0, -0.1, -1.75, 0.0, -1.29, 0.0]  # elbow up, wrist within range
+        data.qpos[list(idx.finger_qpos[a])] = scene.FINGER_OPEN
+    r_down = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
+    for _ in range(300):
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        for a in range(2):
+            bx, by, _ = scene.ARM_BASE["rl"[a]]
+            goal = np.array([bx, -0.12, height])
+            site = idx.tcp_site[a]
+            err_p = goal - data.site_xpos[site]
+            r = data.site_xmat[site].reshape(3, 3)
+            err_r = 0.5 * sum(np.cross(r[:, c], r_down[:, c]) for c in range(3))
+            jp, jr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+            mujoco.mj_jacSite(model, data, jp, jr, site)
+            dofs = list(idx.arm_dof[a])
+            jac = np.vstack([jp[:, dofs], jr[:, dofs]])
+            dq = jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), np.concatenate([err_p, err_r]))
+            data.qpos[list(idx.arm_qpos[a])] += 0.5 * dq
+    return data.qpos.copy()
+
+
+@functools.lru_cache(maxsize=None)
+def make(cfg: EnvConfig = EnvConfig()) -> Sys:
+    """Compile the scene for cfg.task and put it on the device."""
+    model = scene.build(cfg.n_blocks)
+    idx = scene.index(model)
+    home = _home_qpos(model, idx, cfg.home_height)
+    rgba = np.where((model.geom_matid >= 0)[:, None], model.mat_rgba[np.maximum(model.geom_matid, 0)],
+                    model.geom_rgba).astype(np.float32)
+    return Sys(model=mjx.put_model(model), home_qpos=jnp.asarray(home, jnp.float32),
+               rgba=jnp.asarray(rgba), cfg=cfg, idx=idx)
+
+
+# ----------------------------------------------------------------------------- reset
+
+def box_side(color: jax.Array, swapped: jax.Array) -> jax.Array:
+    """Which box a colour goes to: 0 = right box (x > 0), 1 = left box."""
+    return jnp.logical_xor(color == BLUE, swapped).astype(jnp.int32)
+
+
+def side_sign(side: jax.Array) -> jax.Array:
+    """World x sign of a side: +1 right, -1 left."""
+    return 1.0 - 2.0 * side
+
+
+def _sample_single(key: jax.Array, swapped: jax.Array):
+    """One block of random colour, on the side of its own box."""
+    kc, kx, ky, kr = jax.random.split(key, 4)
+    color = jax.random.bernoulli(kc).astype(jnp.int32)[None]  # (1,)
+    s = side_sign(box_side(color, swapped))
+    x = s * jax.random.uniform(kx, (1,), minval=0.14, maxval=0.24)
+    y = jax.random.uniform(ky, (1,), minval=-0.10, maxval=0.06)
+    yaw = jax.random.uniform(kr, (1,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+    return color, jnp.stack([x, y], -1), yaw
+
+
+def _sample_four(key: jax.Array, swapped: jax.Array):
+    """Two yellow + two blue blocks in 4 of 8 centre slots, jittered, random yaw."""
+    kc, ks, kj, kr = jax.random.split(key, 4)
+    color = jax.random.permutation(kc, jnp.array([YELLOW, YELLOW, BLUE, BLUE]))
+    gx, gy = jnp.meshgrid(jnp.array([-0.21, -0.075, 0.075, 0.21]), jnp.array([-0.075, 0.07]))
+    slots = jnp.stack([gx.ravel(), gy.ravel()], -1)  # (8, 2)
+    xy = slots[jax.random.permutation(ks, 8)[:4]] + jax.random.uniform(kj, (4, 2), minval=-0.015, maxval=0.015)
+    yaw = jax.random.uniform(kr, (4,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+    return color, xy, yaw
+
+
+def _block_qpos(qpos: jax.Array, idx: scene.Index, xy: jax.Array, yaw: jax.Array) -> jax.Array:
+    """Write block poses (resting on the table) into qpos."""
+    half_z = scene.TWO_STUD.half[2]
+    for i, adr in enumerate(idx.block_qpos):
+        quat = jnp.array([jnp.cos(yaw[i] / 2), 0.0, 0.0, jnp.sin(yaw[i] / 2)])
+        qpos = qpos.at[adr:adr + 7].set(jnp.concatenate([xy[i], jnp.array([half_z + 1e-4]), quat]))
+    return qpos
+
+
+def reset(sys: Sys, key: jax.Array, condition: Any = None) -> State:
+    """A new episode. condition: index into CONDITIONS (may be traced), or None for random."""
+    if key is None:
+        raise ValueError("reset needs a PRNG key")
+    kcond, kblocks = jax.random.split(key)
+    if condition is None:
+        condition = jax.random.randint(kcond, (), 0, 4)
+    elif isinstance(condition, str):
+        if condition not in CONDITIONS:
+            raise ValueError(f"condition={condition!r}: allowed {CONDITIONS}")
+        condition = CONDITIONS.index(condition)
+    elif isinstance(condition, int) and not 0 <= condition < 4:
+        raise ValueError(f"condition={condition}: allowed 0..3 {CONDITIONS}")
+    condition = jnp.asarray(condition, jnp.int32)
+    swapped, lights_off = (condition % 2) == 1, condition >= 2
+    sample = _sample_single if sys.cfg.task == "single" else _sample_four
+    color, xy, yaw = sample(kblocks, swapped)
+    qpos = _block_qpos(sys.home_qpos, sys.idx, xy, yaw)
+    data = mjx.make_data(sys.model).replace(qpos=qpos)
+    data = mjx.forward(sys.model, data)
+    arm_q = jnp.stack([qpos[jnp.array(a)] for a in sys.idx.arm_qpos])  # (2, 6)
+    n = sys.cfg.n_blocks
+    false_n = jnp.zeros((n,), bool)
+    state = State(
+        data=data, q_ref=arm_q, finger_ref=jnp.full((2,), scene.FINGER_OPEN), target=jnp.zeros(ACTION_DIM),
+        t=jnp.zeros((), jnp.int32), block_color=color, swapped=swapped, lights_off=lights_off,
+        sorted=false_n, wrong=false_n, dropped=false_n, success=jnp.array(False), done=jnp.array(False),
+        success_time=jnp.array(jnp.inf), failure=jnp.zeros((), jnp.int32), bad_action=jnp.array(False),
+        obs={})
+    state = state.replace(target=tcp_pose(sys, state))
+    return state.replace(obs=observe(sys, state))
+
+
+# ----------------------------------------------------------------------------- observation
+
+def grip_measured(sys: Sys, data: mjx.Data) -> jax.Array:
+    """Gripper closure in [0, 1] for both arms (0 open, 1 closed), from the finger joints."""
+    fq = jnp.stack([data.qpos[jnp.array(f)].mean() for f in sys.idx.finger_qpos])
+    return 1.0 - fq / scene.FINGER_OPEN
+
+
+def tcp_pose(sys: Sys, state: State) -> jax.Array:
+    """The measured end-effector pose in the action layout (26,)."""
+    d = state.data
+    sites = jnp.array(sys.idx.tcp_site)
+    return control.join_pose(d.site_xpos[sites], d.site_xmat[sites].reshape(2, 3, 3), grip_measured(sys, d))
+
+
+def block_poses(sys: Sys, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+    """Block centres (N, 3) and yaw angles (N,)."""
+    geoms = jnp.array(sys.idx.block_geom)
+    pos = data.geom_xpos[geoms]
+    mat = data.geom_xmat[geoms]  # (N, 3, 3)
+    return pos, jnp.arctan2(mat[:, 1, 0], mat[:, 0, 0])
+
+
+def observe(sys: Sys, state: State) -> dict:
+    """obs: pose (26,), privileged state (S,), and images (3, H, 2W, 3) uint8 when configured."""
+    pos, yaw = block_poses(sys, state.data)
+    blocks = jnp.concatenate([pos, jnp.cos(2 * yaw)[:, None], jnp.sin(2 * yaw)[:, None],
+                              (state.block_color == BLUE)[:, None].astype(jnp.float32)], axis=1)
+    flags = jnp.stack([state.swapped, state.lights_off]).astype(jnp.float32)
+    obs = {"pose": tcp_pose(sys, state), "state": jnp.concatenate([blocks.ravel(), flags])}
+    if sys.cfg.image_hw is not None:
+        obs["images"] = render_images(sys, state, sys.cfg.image_hw)
+    return obs
+
+
+def geom_rgba(sys: Sys, state: State) -> jax.Array:
+    """Per-episode geom colours: blocks by colour, box floor marks by the box layout."""
+    from ptejax.scene import COLORS
+    yellow, blue = jnp.array(COLORS["yellow"]), jnp.array(COLORS["blue"])
+    rgba = sys.rgba
+    for i, parts in enumerate(sys.idx.block_parts):
+        c = jnp.where(state.block_color[i] == BLUE, blue, yellow)
+        rgba = rgba.at[jnp.array(parts)].set(c)
+    right = jnp.where(state.swapped, blue, yellow)
+    left = jnp.where(state.swapped, yellow, blue)
+    rgba = rgba.at[sys.idx.box_mark[0]].set(right).at[sys.idx.box_mark[1]].set(left)
+    return rgba
+
+
+def render_images(sys: Sys, state: State, hw: tuple[int, int]) -> jax.Array:
+    """The three stereo pairs, (3, H, 2W, 3) uint8."""
+    from ptejax import render
+    rcfg = render.RenderConfig(height=hw[0], width=hw[1])
+    return render.render_pairs(rcfg, sys.model, state.data, geom_rgba(sys, state), state.lights_off,
+                               sys.idx.cameras)
+
+
+# ----------------------------------------------------------------------------- step
+
+def check_action(action: jax.Array) -> None:
+    """Raise a clear error for an action of the wrong shape (trace-time check)."""
+    if jnp.shape(action) != (ACTION_DIM,):
+        raise ValueError(f"action shape {jnp.shape(action)}: expected ({ACTION_DIM},) laid out as "
+                         f"{ACTION_LAYOUT} (vmap the env for batches)")
+
+
+def sanitize(action: jax.Array, previous: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Replace a non-finite action by the previous target; clamp to the workspace. Returns (a, bad)."""
+    bad = ~jnp.all(jnp.isfinite(action))
+    a = jnp.where(bad, previous, action)
+    pos, rot, grip = control.split_pose(a)
+    pos = jnp.clip(pos, jnp.array([-0.75, -0.55, -0.01]), jnp.array([0.75, 0.45, 0.6]))
+    rot = jax.vmap(control.project_so3)(rot)
+    return control.join_pose(pos, rot, jnp.clip(grip, 0.0, 1.0)), bad
+
+
+def _substep(sys: Sys, pos_t, rot_t, grip_t, carry, _):
+    """One physics step with the pose controller in the loop."""
+    data, q_ref, finger_ref = carry
+    dt = sys.model.opt.timestep
+    q_ref = jnp.stack([control.arm_step(sys.cfg.control, sys.model, data, sys.idx, a, pos_t[a], rot_t[a],
+                                        q_ref[a], dt) for a in range(2)])
+    finger_ref = control.finger_step(sys.cfg.control, finger_ref, grip_t, dt)
+    data = data.replace(ctrl=control.ctrl_vector(q_ref, finger_ref))
+    return (mjx.step(sys.model, data), q_ref, finger_ref), None
+
+
+def physics(sys: Sys, state: State, target: jax.Array) -> State:
+    """Advance one control period towards the (sanitised) target pose."""
+    pos_t, rot_t, grip_t = control.split_pose(target)
+    body = functools.partial(_substep, sys, pos_t, rot_t, grip_t)
+    (data, q_ref, finger_ref), _ = jax.lax.scan(body, (state.data, state.q_ref, state.finger_ref), None,
+                                                length=sys.cfg.substeps)
+    return state.replace(data=data, q_ref=q_ref, finger_ref=finger_ref, t=state.t + 1)
+
+
+def step(sys: Sys, state: State, action: jax.Array) -> State:
+    """One control step (1 / ctrl_hz seconds) with an end-effector pose action (26,)."""
+    check_action(action)
+    target, bad = sanitize(action, state.target)
+    state = physics(sys, state.replace(target=target, bad_action=state.bad_action | bad), target)
+    state = update_metrics(sys, state)
+    return state.replace(obs=observe(sys, state))
+
+
+# ----------------------------------------------------------------------------- task metrics
+
+def block_status(sys: Sys, state: State) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Per block: (sorted, wrong box, dropped) from the simulation state."""
+    pos, _ = block_poses(sys, state.data)
+    vel = state.data.qvel[jnp.array(sys.idx.block_dof)[:, None] + jnp.arange(3)]  # (N, 3)
+    inner = scene.BOX_INNER_HALF
+    in_side = [(jnp.abs(pos[:, 0] - s * scene.BOX_X) < inner) & (jnp.abs(pos[:, 1]) < inner)
+               for s in (1.0, -1.0)]  # right box, left box
+    resting = (pos[:, 2] < 0.04) & (jnp.linalg.norm(vel, axis=1) < 0.05)
+    tcp = state.data.site_xpos[jnp.array(sys.idx.tcp_site)]  # (2, 3)
+    near = jnp.linalg.norm(pos[:, None, :] - tcp[None], axis=-1) < 0.05  # (N, 2)
+    held = jnp.any(near & (grip_measured(sys, state.data) > 0.35)[None], axis=1)
+    settled = resting & ~held
+    side = box_side(state.block_color, state.swapped)
+    in_own = jnp.where(side == 0, in_side[0], in_side[1])
+    in_other = jnp.where(side == 0, in_side[1], in_side[0])
+    off_table = (pos[:, 2] < -0.03) | (jnp.abs(pos[:, 0]) > scene.TABLE_HALF[0] + 0.02) | \
+        (jnp.abs(pos[:, 1]) > scene.TABLE_HALF[1] + 0.02)
+    return settled & in_own, settled & in_other, off_table
+
+
+def update_metrics(sys: Sys, state: State) -> State:
+    """Latch the task metrics; once done, an episode's outcome no longer changes."""
+    srt, wrong, dropped = block_status(sys, state)
+    success = jnp.all(srt)
+    timeout = state.t >= sys.cfg.max_steps
+    done_now = success | jnp.any(dropped) | jnp.all(srt | wrong) | timeout
+    failure = jnp.where(success, 0, jnp.where(jnp.any(dropped), 1, jnp.where(jnp.any(wrong), 2, 3)))
+    keep = state.done  # outcome frozen at the first done
+    pick = lambda old, new: jnp.where(keep, old, new)
+    return state.replace(
+        sorted=pick(state.sorted, srt), wrong=pick(state.wrong, wrong), dropped=pick(state.dropped, dropped),
+        success=pick(state.success, success), done=state.done | done_now,
+        success_time=pick(state.success_time, jnp.where(success, state.t * sys.cfg.ctrl_dt, jnp.inf)),
+        failure=pick(state.failure, jnp.where(done_now, failure, 0)).astype(jnp.int32))
