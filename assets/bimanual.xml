@@ -45,7 +45,7 @@
     <default class="finger">
       <geom type="box" size="0.006 0.004 0.022" material="mat_finger" mass="0.03"/>
       <joint type="slide" axis="0 1 0" range="0 0.042" damping="2" armature="0.01"/>
-      <position kp="1500" ctrlrange="0 0.042" forcerange="-12 12"/>
+      <position kp="1500" ctrlrange="0 0.042" forcerange="-4 4"/>
     </default>
     <default class="wall">
       <geom type="box" material="mat_box"/>

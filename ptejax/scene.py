@@ -70,8 +70,11 @@ def _add_block(spec: mujoco.MjSpec, i: int, shape: BlockShape) -> None:
 def _add_pairs(spec: mujoco.MjSpec, n_blocks: int) -> None:
     """The only contacts in the scene: block vs table, walls, finger pads, other blocks."""
     def pair(a, b, friction=1.0, condim=3):
+        # stiff, nearly hard contacts: the default solimp lets 4 N of finger force sink
+        # 6 mm into a 30 g block; this keeps penetration under 0.5 mm
         spec.add_pair(geomname1=a, geomname2=b, condim=condim,
-                      friction=[friction, friction, 0.005, 0.0001, 0.0001])
+                      friction=[friction, friction, 0.005, 0.0001, 0.0001],
+                      solref=[0.01, 1.0], solimp=[0.99, 0.999, 0.001, 0.5, 2.0])
     for i in range(n_blocks):
         pair(f"block{i}", "table", 0.8)
         for w in WALLS:
