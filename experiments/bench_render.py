@@ -1,0 +1,140 @@
+"""Throughput of the ray-cast stereo cameras beside the physics of one control step, at equal batch.
+
+Usage: python experiments/bench_render.py [--batches 64 1024 4096] [--res 64x48] [--task four]
+                                          [--layouts major last] [--depth] [--out runs/bench_render.json]
+
+Per batch B, on whatever device JAX has, both inside one jitted vmap over B envs reset by env.reset
+(random conditions, so half the envs have the lights off):
+  render:  render.render_pairs, all six eyes (3 stereo pairs) at --res per eye, per grid layout;
+  physics: env.cfg.substeps x mjx.step (state only: no controller, no rendering), one control step.
+It prints env-frames/s (one env-frame = the six images of one env), env-steps/s, the ratio of the
+render time to the physics time, and the compiled render's temporary memory (a grid that XLA
+failed to fuse would show here as GBs). Timings are medians of --repeats calls after a warm-up.
+"""
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+from mujoco import mjx
+
+from ptejax import env, render
+
+
+def parse_res(text: str) -> tuple[int, int]:
+    """'64x48' (width x height, per eye) -> (height, width)."""
+    w, h = (int(v) for v in text.lower().split("x"))
+    return h, w
+
+
+def make_states(sys, batch: int, seed: int):
+    """B reset envs (random blocks and conditions), batched on the leading axis."""
+    keys = jax.random.split(jax.random.key(seed), batch)
+    return jax.jit(jax.vmap(lambda k: env.reset(sys, k)))(keys)
+
+
+def render_fn(sys, rcfg: render.RenderConfig):
+    """Jitted batch renderer: (data, rgba, lights_off) -> (B, 3, H, 2W, 3) uint8."""
+    one = lambda d, rgba, lights_off: render.render_pairs(rcfg, sys.model, d, rgba, lights_off, sys.idx.cameras)
+    return jax.jit(jax.vmap(one))
+
+
+def physics_fn(sys):
+    """Jitted batch physics of one control step: substeps x mjx.step."""
+    def one(d):
+        d, _ = lax.scan(lambda d, _: (mjx.step(sys.model, d), None), d, None, length=sys.cfg.substeps)
+        return d
+    return jax.jit(jax.vmap(one))
+
+
+def time_fn(fn, args, warmup: int, repeats: int):
+    """Compile seconds, median seconds per call and the compiled program's temporary bytes."""
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    mem = compiled.memory_analysis()
+    temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
+    for _ in range(warmup):
+        jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return compile_s, statistics.median(times), temp
+
+
+def bench_batch(sys, batch: int, cfg) -> list[dict]:
+    """Rows for one batch size: the physics step and the renderer in each layout."""
+    h, w = parse_res(cfg.res)
+    states = make_states(sys, batch, cfg.seed)
+    rgba = jax.jit(jax.vmap(lambda s: env.geom_rgba(sys, s)))(states)
+    lights = states.lights_off.astype(jnp.float32)
+    c, phys_s, temp = time_fn(physics_fn(sys), (states.data,), cfg.warmup, cfg.repeats)
+    rows = [dict(what="physics", batch=batch, substeps=sys.cfg.substeps, compile_s=c, ms=1e3 * phys_s,
+                 per_s=batch / phys_s, temp_mb=temp and temp / 1e6)]
+    for layout in cfg.layouts:
+        rcfg = render.RenderConfig(height=h, width=w, depth=cfg.depth, geom_last=layout == "last")
+        c, s, temp = time_fn(render_fn(sys, rcfg), (states.data, rgba, lights), cfg.warmup, cfg.repeats)
+        rows.append(dict(what=f"render_{layout}", batch=batch, res=f"{w}x{h}", depth=cfg.depth, compile_s=c,
+                         ms=1e3 * s, per_s=batch / s, ratio_to_physics=s / phys_s, temp_mb=temp and temp / 1e6))
+    return rows
+
+
+def print_rows(rows):
+    """A plain-text table."""
+    print(f"{'what':<14}{'batch':>7}{'ms/call':>10}{'per s':>12}{'render/phys':>13}{'temp MB':>10}"
+          f"{'compile s':>11}")
+    for r in rows:
+        ratio = f"{r['ratio_to_physics']:.2f}" if "ratio_to_physics" in r else "-"
+        temp = f"{r['temp_mb']:.0f}" if r["temp_mb"] is not None else "-"
+        print(f"{r['what']:<14}{r['batch']:>7}{r['ms']:>10.2f}{r['per_s']:>12.0f}{ratio:>13}{temp:>10}"
+              f"{r['compile_s']:>11.1f}")
+
+
+def parse_args():
+    """Command-line options."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--batches", type=int, nargs="+", default=[64, 1024, 4096])
+    p.add_argument("--res", default="64x48", help="per-eye width x height")
+    p.add_argument("--task", default="four", choices=sorted(env.TASKS))
+    p.add_argument("--layouts", nargs="+", default=["major", "last"], choices=["major", "last"],
+                   help="intersection-grid layouts: (geom, eye, row, col) or (eye, row, col, geom)")
+    p.add_argument("--depth", action="store_true", help="also return depth")
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/bench_render.json")
+    return p.parse_args()
+
+
+def main():
+    """Run every batch, print, write JSON."""
+    cfg = parse_args()
+    dev = jax.devices()[0]
+    print(f"backend {jax.default_backend()}, device {dev.device_kind}, jax {jax.__version__}, "
+          f"{os.cpu_count()} CPUs, task {cfg.task}, {cfg.res} per eye x 6 eyes")
+    sys = env.make(env.EnvConfig(task=cfg.task))
+    rows = []
+    for b in cfg.batches:
+        rows += bench_batch(sys, b, cfg)
+        print_rows([r for r in rows if r["batch"] == b])
+    meta = dict(backend=jax.default_backend(), device=dev.device_kind, jax=jax.__version__, cpus=os.cpu_count(),
+                host=platform.node(), date=datetime.datetime.now().isoformat(), settings=vars(cfg),
+                ngeom=int(sys.model.ngeom))
+    os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
+    tmp = cfg.out + ".tmp"
+    with open(tmp, "w") as fh:
+        json.dump(dict(meta=meta, rows=rows), fh, indent=1)
+    os.replace(tmp, cfg.out)
+    print(f"wrote {cfg.out}")
+
+
+if __name__ == "__main__":
+    main()
