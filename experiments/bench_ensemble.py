@@ -20,7 +20,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 
 from ptejax import ensemble as E
@@ -62,11 +61,13 @@ def scan_steps(step_fn, n_inner: int):
     """A jitted program running step_fn n_inner times on a fixed chunk, carrying the sum of the actions."""
 
     def body(carry, _, chunk, f, m):
+        """One step; the action sum keeps XLA from dropping the action work."""
         state, acc = carry
         state, a = step_fn(state, chunk, f, m)
         return (state, acc + a), None
 
     def run(state, chunk, f, m):
+        """n_inner steps from state."""
         acc = jnp.zeros(chunk.shape[:1] + chunk.shape[-1:], chunk.dtype)
         (state, acc), _ = lax.scan(lambda c, x: body(c, x, chunk, f, m), (state, acc), None, length=n_inner)
         return state, acc
@@ -100,7 +101,7 @@ def memory_budget(fraction: float) -> int:
     return int(fraction * total)
 
 
-def bench_method(name, init_fn, step_fn, batch, args, cfg):
+def bench_method(name, init_fn, step_fn, batch, cfg):
     """One row of the table: memory per env and the scan and call timings of one method at one batch."""
     k, d = cfg.k, cfg.d
     chunk = jax.random.normal(jax.random.key(batch), (batch, k, d), jnp.float32)
@@ -129,14 +130,14 @@ def run_all(cfg):
     budget = memory_budget(cfg.mem_fraction)
     rows = []
     for b in cfg.batches:
-        rows.append(bench_method("pte", lambda: E.init(k, d, (b,)), pte_step, b, None, cfg))
+        rows.append(bench_method("pte", lambda: E.init(k, d, (b,)), pte_step, b, cfg))
         act_bytes = b * n_steps * (n_steps + k) * d * 4
         if act_bytes > budget:
             rows.append(dict(method=f"act_T{n_steps}", batch=b, bytes_per_env=act_bytes / b,
                              state_bytes=act_bytes, skipped=f"needs {act_bytes / 2**30:.1f} GiB > budget "
                              f"{budget / 2**30:.1f} GiB"))
             continue
-        rows.append(bench_method(f"act_T{n_steps}", lambda: act_init(n_steps, k, d, b), act_step, b, None, cfg))
+        rows.append(bench_method(f"act_T{n_steps}", lambda: act_init(n_steps, k, d, b), act_step, b, cfg))
     return rows
 
 

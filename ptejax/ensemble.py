@@ -214,7 +214,8 @@ def _check_state(state: EnsembleState):
     if state.head.ndim != 0:
         raise ValueError(
             f"state.head has shape {state.head.shape}, expected (): a state stacked from single-env "
-            "states must be used under jax.vmap; for a native batch use init(k, d, batch_shape)"
+            "states must be used under jax.vmap; for a native batch use init(k, d, batch_shape), and "
+            "reset(state, done) rather than selecting between states with jnp.where"
         )
 
 

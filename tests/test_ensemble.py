@@ -133,10 +133,14 @@ def test_batch_dims_by_broadcasting():
         got_scalar.append(a)
         got_env.append(jit_action(state, f_env, 0.05, newest_first=False)[0])
     got_scalar, got_env = np.stack(got_scalar, axis=2), np.stack(got_env, axis=2)  # (2, 3, T, D)
+    every_f, ok = action_all_f(state, jnp.arange(K), 0.05, newest_first=True)  # vmap over f of a batch
+    assert every_f.shape == (K,) + batch + (D,) and bool(ok.all())
     for b in np.ndindex(batch):
         np.testing.assert_allclose(got_scalar[b], brute_force(chunks[b], 7, -0.2), **TOL)
         want = brute_force(chunks[b], int(f_env[b]), 0.05, newest_first=False)
         np.testing.assert_allclose(got_env[b], want, **TOL)
+        for f in (0, 13, 24):
+            np.testing.assert_allclose(every_f[(f,) + b], brute_force(chunks[b], f, 0.05)[-1], **TOL)
 
 
 def test_batch_dims_by_vmap_of_one_env():
@@ -252,6 +256,7 @@ def test_state_size_is_independent_of_episode_length():
     assert nbytes == 3 * (K * K * D * 4 + 4) + 4  # per env (k, k, D) float32 and n; one shared head
 
     def body(s, c):
+        """Push only."""
         return E.push(s, c), None
 
     long = jnp.ones((4 * K, 3, K, D))
