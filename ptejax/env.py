@@ -32,7 +32,7 @@ class EnvConfig:
 
     task: str = "single"
     ctrl_hz: float = 20.0
-    max_seconds: float | None = None  # None: 15 s for single, 60 s for four
+    max_seconds: float | None = None  # None: 15 s for single, 75 s for four
     image_hw: tuple[int, int] | None = None  # per-eye (H, W) of obs["images"]; None: state only
     control: ControlConfig = ControlConfig()
     home_height: float = 0.20  # TCP height of the rest pose (m)
@@ -64,7 +64,7 @@ class EnvConfig:
 
     @property
     def max_steps(self) -> int:
-        secs = self.max_seconds or (15.0 if self.task == "single" else 60.0)
+        secs = self.max_seconds or (15.0 if self.task == "single" else 75.0)
         return int(round(secs * self.ctrl_hz))
 
     @property
@@ -230,6 +230,20 @@ def reset(sys: Sys, key: jax.Array, condition: Any = None) -> State:
         success_time=jnp.array(jnp.inf), failure=jnp.zeros((), jnp.int32), bad_action=jnp.array(False),
         obs={})
     state = state.replace(target=tcp_pose(sys, state))
+    return state.replace(obs=observe(sys, state))
+
+
+def set_blocks(sys: Sys, state: State, pos: jax.Array, yaw: jax.Array, color: jax.Array | None = None,
+               vel: jax.Array | None = None) -> State:
+    """Put blocks at centres pos (N, 3) with yaw (N,) (and linear velocity (N, 3)): constructed states."""
+    qpos, qvel = state.data.qpos, state.data.qvel
+    for i, adr in enumerate(sys.idx.block_qpos):
+        quat = jnp.array([jnp.cos(yaw[i] / 2), 0.0, 0.0, jnp.sin(yaw[i] / 2)])
+        qpos = qpos.at[adr:adr + 7].set(jnp.concatenate([pos[i], quat]))
+        dof = sys.idx.block_dof[i]
+        qvel = qvel.at[dof:dof + 6].set(0.0 if vel is None else jnp.concatenate([vel[i], jnp.zeros(3)]))
+    data = mjx.forward(sys.model, state.data.replace(qpos=qpos, qvel=qvel))
+    state = state.replace(data=data, block_color=state.block_color if color is None else jnp.asarray(color))
     return state.replace(obs=observe(sys, state))
 
 

@@ -35,6 +35,11 @@ class ExpertConfig:
     speed_jitter: float = 0.15  # per-episode speed factor in [1 - j, 1 + j]
     pos_noise: float = 0.003  # m, per-waypoint noise on goals (not on grasp points)
 
+    @staticmethod
+    def for_task(task: str) -> "ExpertConfig":
+        """Default demonstrator per task: one block ~7 s (Table 1, f = 0); four blocks ~34 s."""
+        return ExpertConfig() if task == "single" else ExpertConfig(speed=0.26, dwell=0.08, grip_time=0.35)
+
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["t_end", "goals"], meta_fields=[])
 @dataclasses.dataclass(frozen=True)

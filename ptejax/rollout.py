@@ -1,0 +1,120 @@
+"""Closed-loop rollouts as single jitted programs: `lax.scan` over control steps, `vmap` over episodes.
+
+`expert_episodes` runs the scripted demonstrator (data collection, env checks);
+`policy_episodes` (below) runs render -> ACT -> PTE ensembler -> physics.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ptejax import act, ensemble, env, expert
+from ptejax.control import ACTION_DIM
+
+
+def _expert_step(sys: env.Sys, plan: expert.Plan, state: env.State, _):
+    """Record the observation, then act and step. Returns (state, record)."""
+    action = expert.act(sys, plan, state)
+    rec = {"obs": state.obs, "action": action, "done": state.done}
+    return env.step(sys, state, action), rec
+
+
+def expert_episode(sys: env.Sys, key: jax.Array, condition, steps: int,
+                   ecfg: expert.ExpertConfig = expert.ExpertConfig()):
+    """One demonstrator episode of `steps` control steps: (final state, per-step records)."""
+    k_reset, k_plan = jax.random.split(key)
+    state = env.reset(sys, k_reset, condition)
+    plan = expert.plan(sys, state, k_plan, ecfg)
+    body = functools.partial(_expert_step, sys, plan)
+    final, recs = jax.lax.scan(body, state, None, length=steps)
+    return final, recs
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "ecfg"))
+def expert_episodes(sys: env.Sys, keys: jax.Array, conditions: jax.Array, steps: int,
+                    ecfg: expert.ExpertConfig = expert.ExpertConfig()):
+    """A batch of demonstrator episodes, keys (B, 2) and conditions (B,)."""
+    run = lambda k, c: expert_episode(sys, k, c, steps, ecfg)
+    return jax.vmap(run)(keys, conditions)
+
+
+# ----------------------------------------------------------------------------- policy rollouts
+
+@dataclasses.dataclass(frozen=True)
+class PolicySpec:
+    """Static description of a policy for the rollout: its config and the ensembler's settings."""
+
+    act_cfg: Any  # act.ACTConfig
+    newest_first: bool = True
+
+
+def _history(prev: dict, cur: dict) -> dict:
+    """Stack the observations at t-1 and t: each leaf (2, ...)."""
+    return jax.tree.map(lambda a, b: jnp.stack([a, b]), prev, cur)
+
+
+def _policy_obs(obs: dict, act_cfg) -> dict:
+    """Keep only what the policy reads (images stay uint8)."""
+    keys = ["pose"] + (["state"] if act_cfg.use_state else []) + (["images"] if act_cfg.use_images else [])
+    return {k: obs[k] for k in keys}
+
+
+def _policy_step(sys: env.Sys, spec: PolicySpec, params, norm, f, m, carry, _):
+    """render/observe -> ACT (z = 0) -> PTE ensembler -> physics, for one env."""
+    state, ens, prev, ok_all = carry
+    cur = _policy_obs(state.obs, spec.act_cfg)
+    chunk = act.infer(params, spec.act_cfg, norm, _history(prev, cur))  # (k, 26)
+    ens, a, ok = ensemble.step(ens, chunk, f, m, newest_first=spec.newest_first)
+    state = env.step(sys, state, a)
+    return (state, ens, cur, ok_all & ok), state.done
+
+
+def policy_episode(sys: env.Sys, spec: PolicySpec, params, norm, key, condition, f, m, steps: int):
+    """One closed-loop episode; returns the per-episode outcome dict."""
+    state = env.reset(sys, key, condition)
+    ens = ensemble.init(spec.act_cfg.chunk, ACTION_DIM)
+    first = _policy_obs(state.obs, spec.act_cfg)
+    body = functools.partial(_policy_step, sys, spec, params, norm, f, m)
+    (state, _, _, ok), done = jax.lax.scan(body, (state, ens, first, jnp.array(True)), None, length=steps)
+    return outcome(state, f, condition) | {"ensemble_ok": ok}
+
+
+def outcome(state: env.State, f, condition) -> dict:
+    """Per-episode results of a finished rollout."""
+    return {"success": state.success, "success_time": state.success_time, "failure": state.failure,
+            "f": jnp.asarray(f), "condition": jnp.asarray(condition), "bad_action": state.bad_action,
+            "sorted": state.sorted, "wrong": state.wrong, "dropped": state.dropped}
+
+
+def batch_sharding(n: int):
+    """Shard a flat batch of n episodes over all local devices (n must divide evenly)."""
+    devices = jax.devices()
+    if n % len(devices):
+        raise ValueError(f"batch of {n} episodes does not split over {len(devices)} devices; use a multiple")
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+
+
+@functools.partial(jax.jit, static_argnames=("spec", "steps"))
+def _policy_episodes(sys, spec, params, norm, keys, conditions, fs, ms, steps):
+    run = lambda k, c, f, m: policy_episode(sys, spec, params, norm, k, c, f, m, steps)
+    return jax.vmap(run)(keys, conditions, fs, ms)
+
+
+def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditions, fs, ms, steps: int):
+    """A flat batch of (f, episode) closed-loop rollouts as ONE program, sharded over local devices.
+
+    keys (B, 2), conditions (B,), fs (B,) ints in [0, k), ms (B,) floats; B a multiple of the device count.
+    """
+    fs = np.asarray(fs)
+    if fs.min() < 0 or fs.max() >= spec.act_cfg.chunk:
+        raise ValueError(f"f values {sorted(set(fs.tolist()))}: allowed [0, {spec.act_cfg.chunk})")
+    shard = batch_sharding(len(fs))
+    put = lambda x: jax.device_put(jnp.asarray(x), shard)
+    return _policy_episodes(sys, spec, params, norm, put(keys), put(conditions),
+                            put(fs.astype(np.int32)), put(np.asarray(ms, np.float32)), steps)

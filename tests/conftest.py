@@ -1,0 +1,36 @@
+"""Shared fixtures: compiled env functions are expensive on CPU, so compile each once per session."""
+import os
+from pathlib import Path
+
+import jax
+import pytest
+
+_CACHE = Path(__file__).resolve().parent.parent / ".jax_cache"
+jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+@pytest.fixture(scope="session")
+def single_sys():
+    from ptejax import env
+    return env.make(env.EnvConfig(task="single"))
+
+
+@pytest.fixture(scope="session")
+def four_sys():
+    from ptejax import env
+    return env.make(env.EnvConfig(task="four"))
+
+
+@pytest.fixture(scope="session")
+def env_step():
+    """One jitted env.step shared by every test (one compile per task)."""
+    from ptejax import env
+    return jax.jit(env.step)
+
+
+@pytest.fixture(scope="session")
+def expert_run():
+    """A jitted, vmapped expert episode: (sys, keys, conditions, T) -> (final state, trace)."""
+    from ptejax import rollout
+    return rollout.expert_episodes

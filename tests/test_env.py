@@ -1,0 +1,115 @@
+"""The environment against physical expectations, and its handling of bad input."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ptejax import control, env, scene
+
+HOME_STEPS = 25  # 1.25 s: enough for a dropped block to settle
+
+
+def _hold(env_step, sys, state, n):
+    """Step with the current target (arms hold still) n times."""
+    for _ in range(n):
+        state = env_step(sys, state, state.target)
+    return state
+
+
+@pytest.fixture(scope="module")
+def state0(single_sys):
+    return env.reset(single_sys, jax.random.PRNGKey(0), condition=0)
+
+
+def test_reset_layout(single_sys, state0):
+    pose = np.asarray(state0.obs["pose"])
+    assert pose.shape == (26,) and state0.obs["state"].shape == (single_sys.cfg.state_dim,)
+    pos, rot, grip = control.split_pose(state0.obs["pose"])
+    for r in np.asarray(rot):
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-4)
+        np.testing.assert_allclose(r[:, 2], [0, 0, -1], atol=1e-3)  # gripper points down
+    np.testing.assert_allclose(np.asarray(pos)[:, 0], [0.28, -0.28], atol=1e-3)  # right arm first
+    np.testing.assert_allclose(np.asarray(grip), 0.0, atol=1e-3)  # open
+
+
+def test_single_block_on_its_box_side(single_sys):
+    keys = jax.random.split(jax.random.PRNGKey(3), 16)
+    for cond in (0, 1):
+        states = jax.vmap(lambda k: env.reset(single_sys, k, cond))(keys)
+        x = np.asarray(states.obs["state"][:, 0])
+        side = np.asarray(env.box_side(states.block_color[:, 0], states.swapped))
+        assert np.all(np.sign(x) == np.where(side == 0, 1, -1))
+
+
+def test_block_dropped_into_box_counts(single_sys, env_step, state0):
+    s = env.set_blocks(single_sys, state0, jnp.array([[scene.BOX_X, 0.0, 0.10]]), jnp.zeros(1),
+                       color=jnp.array([env.YELLOW]))  # yellow -> right box (not swapped)
+    s = _hold(env_step, single_sys, s, HOME_STEPS)
+    assert bool(s.sorted[0]) and bool(s.success) and bool(s.done)
+    assert int(s.failure) == 0 and np.isfinite(float(s.success_time))
+
+
+def test_block_in_the_other_box_is_wrong(single_sys, env_step, state0):
+    s = env.set_blocks(single_sys, state0, jnp.array([[-scene.BOX_X, 0.02, 0.10]]), jnp.array([0.3]),
+                       color=jnp.array([env.YELLOW]))
+    s = _hold(env_step, single_sys, s, HOME_STEPS)
+    assert bool(s.wrong[0]) and not bool(s.success)
+    assert env.FAILURES[int(s.failure)] == "wrong_box"
+
+
+def test_block_pushed_off_the_table_is_dropped(single_sys, env_step, state0):
+    s = env.set_blocks(single_sys, state0, jnp.array([[0.1, 0.32, 0.0126]]), jnp.zeros(1),
+                       vel=jnp.array([[0.0, 1.5, 0.0]]))
+    s = _hold(env_step, single_sys, s, HOME_STEPS)
+    assert bool(s.dropped[0]) and bool(s.done) and not bool(s.success)
+    assert env.FAILURES[int(s.failure)] == "dropped"
+
+
+def test_block_on_the_table_is_not_counted(single_sys, env_step, state0):
+    s = _hold(env_step, single_sys, state0, 3)
+    assert not bool(s.done) and not bool(s.sorted[0]) and not bool(s.dropped[0])
+
+
+def test_wrong_action_shape_raises(single_sys, state0):
+    with pytest.raises(ValueError, match=r"expected \(26,\).*p_r"):
+        env.step(single_sys, state0, jnp.zeros(13))
+
+
+def test_nan_action_is_sanitised_and_flagged(single_sys, env_step, state0):
+    a = state0.target.at[3].set(jnp.nan).at[20].set(jnp.inf)
+    s = env_step(single_sys, state0, a)
+    assert bool(s.bad_action)
+    assert np.all(np.isfinite(np.asarray(s.data.qpos))) and np.all(np.isfinite(np.asarray(s.obs["pose"])))
+
+
+def test_bad_config_raises():
+    with pytest.raises(ValueError, match="task='three'"):
+        env.EnvConfig(task="three")
+    with pytest.raises(ValueError, match="ctrl_hz"):
+        env.EnvConfig(ctrl_hz=30.0)
+    with pytest.raises(ValueError, match="condition"):
+        env.reset(env.make(env.EnvConfig()), jax.random.PRNGKey(0), condition=7)
+    with pytest.raises(ValueError, match="key"):
+        env.reset(env.make(env.EnvConfig()), None)
+
+
+def test_random_actions_never_nan(single_sys):
+    """Random in-range poses (random rotations and grips) for a small batch: no NaN anywhere."""
+    B, T = 4, 30
+
+    def rand_action(key):
+        kp, kr, kg = jax.random.split(key, 3)
+        pos = jax.random.uniform(kp, (2, 3), minval=jnp.array([-0.6, -0.4, 0.0]), maxval=jnp.array([0.6, 0.3, 0.4]))
+        rot = jax.vmap(control.project_so3)(jax.random.normal(kr, (2, 3, 3)))
+        return control.join_pose(pos, rot, jax.random.uniform(kg, (2,)))
+
+    @jax.jit
+    def run(keys):
+        states = jax.vmap(lambda k: env.reset(single_sys, k, 0))(keys)
+        def body(s, k):
+            a = jax.vmap(rand_action)(jax.random.split(k, B))
+            s = jax.vmap(lambda s, a: env.step(single_sys, s, a))(s, a)
+            return s, jnp.isfinite(s.data.qpos).all()
+        return jax.lax.scan(body, states, jax.random.split(keys[0], T))
+    s, finite = run(jax.random.split(jax.random.PRNGKey(5), B))
+    assert bool(finite.all()) and not bool(s.bad_action.any())
