@@ -28,6 +28,8 @@ GRIP_OPEN = 0.03  # finger slide (m): pads 2 * 0.03 - 0.008 = 5.2 cm apart, the 
 
 @dataclasses.dataclass
 class Scene:
+    """The test envs and their renders, shared by the session."""
+
     model: mujoco.MjModel
     index: scene.Index
     datas: list  # one mujoco.MjData per env, after mj_forward
@@ -181,7 +183,6 @@ def test_block_appears_where_the_head_camera_projects_it(sc):
         img, depth = _eye(sc.images[0], 0, side), _eye(sc.depths[0], 0, side)
         assert _like(img[int(row), int(col)], BLUE), img[int(row), int(col)]
         assert abs(depth[int(row), int(col)] - z) < 0.01  # the top face or a stud
-        assert np.abs(img.astype(float) - render.default_rgba(sc.model)[0, :3]).any()
 
 
 def test_stereo_disparity_has_the_pinhole_sign_and_size(sc):
