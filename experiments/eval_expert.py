@@ -23,7 +23,7 @@ def evaluate(task: str, per_condition: int, seed: int) -> dict:
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     conds = jnp.arange(n) % 4
     t0 = time.time()
-    final, recs = rollout.expert_episodes(sys, keys, conds, sys.cfg.max_steps, expert.ExpertConfig.for_task(task))
+    final, _ = rollout.expert_episodes(sys, keys, conds, sys.cfg.max_steps, expert.ExpertConfig.for_task(task))
     jax.block_until_ready(final.success)
     wall = time.time() - t0
     succ, fail = np.asarray(final.success), np.asarray(final.failure)

@@ -151,8 +151,8 @@ def make(cfg: EnvConfig = EnvConfig()) -> Sys:
     model = scene.build(cfg.n_blocks)
     idx = scene.index(model)
     home = _home_qpos(model, idx, cfg.home_height)
-    rgba = np.where((model.geom_matid >= 0)[:, None], model.mat_rgba[np.maximum(model.geom_matid, 0)],
-                    model.geom_rgba).astype(np.float32)
+    from ptejax import render
+    rgba = render.default_rgba(model)
     return Sys(model=mjx.put_model(model), home_qpos=jnp.asarray(home, jnp.float32),
                rgba=jnp.asarray(rgba), cfg=cfg, idx=idx)
 
@@ -224,11 +224,11 @@ def reset(sys: Sys, key: jax.Array, condition: Any = None) -> State:
     n = sys.cfg.n_blocks
     false_n = jnp.zeros((n,), bool)
     state = State(
-        data=data, q_ref=arm_q, finger_ref=jnp.full((2,), scene.FINGER_OPEN), target=jnp.zeros(ACTION_DIM),
-        t=jnp.zeros((), jnp.int32), block_color=color, swapped=swapped, lights_off=lights_off,
-        sorted=false_n, wrong=false_n, dropped=false_n, success=jnp.array(False), done=jnp.array(False),
-        success_time=jnp.array(jnp.inf), failure=jnp.zeros((), jnp.int32), bad_action=jnp.array(False),
-        obs={})
+        data=data, q_ref=arm_q, finger_ref=jnp.full((2,), scene.FINGER_OPEN, jnp.float32),
+        target=jnp.zeros(ACTION_DIM, jnp.float32), t=jnp.zeros((), jnp.int32), block_color=color,
+        swapped=swapped, lights_off=lights_off, sorted=false_n, wrong=false_n, dropped=false_n,
+        success=jnp.array(False), done=jnp.array(False), success_time=jnp.array(jnp.inf, jnp.float32),
+        failure=jnp.zeros((), jnp.int32), bad_action=jnp.array(False), obs={})
     state = state.replace(target=tcp_pose(sys, state))
     return state.replace(obs=observe(sys, state))
 

@@ -26,12 +26,16 @@ def _expert_step(sys: env.Sys, plan: expert.Plan, state: env.State, _):
 
 def expert_episode(sys: env.Sys, key: jax.Array, condition, steps: int,
                    ecfg: expert.ExpertConfig = expert.ExpertConfig()):
-    """One demonstrator episode of `steps` control steps: (final state, per-step records)."""
+    """One demonstrator episode of `steps` control steps: (final state, per-step records).
+
+    The records also hold `plan_steps`, the number of control steps the plan needs (its length).
+    """
     k_reset, k_plan = jax.random.split(key)
     state = env.reset(sys, k_reset, condition)
     plan = expert.plan(sys, state, k_plan, ecfg)
     body = functools.partial(_expert_step, sys, plan)
     final, recs = jax.lax.scan(body, state, None, length=steps)
+    recs["plan_steps"] = jnp.ceil(expert.duration(plan) * sys.cfg.ctrl_hz).astype(jnp.int32)
     return final, recs
 
 
@@ -91,13 +95,14 @@ def outcome(state: env.State, f, condition) -> dict:
             "sorted": state.sorted, "wrong": state.wrong, "dropped": state.dropped}
 
 
-def batch_sharding(n: int):
-    """Shard a flat batch of n episodes over all local devices (n must divide evenly)."""
+def shardings(n: int):
+    """(batch-sharded, replicated) shardings over all local devices for a flat batch of n episodes."""
     devices = jax.devices()
     if n % len(devices):
         raise ValueError(f"batch of {n} episodes does not split over {len(devices)} devices; use a multiple")
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
-    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    P = jax.sharding.PartitionSpec
+    return jax.sharding.NamedSharding(mesh, P("batch")), jax.sharding.NamedSharding(mesh, P())
 
 
 @functools.partial(jax.jit, static_argnames=("spec", "steps"))
@@ -114,7 +119,8 @@ def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditio
     fs = np.asarray(fs)
     if fs.min() < 0 or fs.max() >= spec.act_cfg.chunk:
         raise ValueError(f"f values {sorted(set(fs.tolist()))}: allowed [0, {spec.act_cfg.chunk})")
-    shard = batch_sharding(len(fs))
+    shard, repl = shardings(len(fs))
     put = lambda x: jax.device_put(jnp.asarray(x), shard)
+    sys, params, norm = jax.device_put((sys, params, norm), repl)
     return _policy_episodes(sys, spec, params, norm, put(keys), put(conditions),
                             put(fs.astype(np.int32)), put(np.asarray(ms, np.float32)), steps)

@@ -1,0 +1,160 @@
+"""Reproduce the paper's Table 1: a sweep over the proleptic variable f as ONE vmapped rollout.
+
+    python experiments/sweep_f.py                       # shipped policy, f = 0 5 10 15 20, 100 episodes each
+    python experiments/sweep_f.py --f 0 10 --episodes 8 --policy runs/act_small/ckpt
+
+Every (f, episode) pair is one lane of a single jitted, device-sharded program
+(render -> ACT -> PTE ensembler -> physics, `lax.scan` over control steps). Writes
+results.json (config + per-f table), episodes.csv, table.csv, sweep.png and one video per f.
+On a CPU, without --full, it runs a small version and says how long the default would take.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ptejax import env, io, rollout, train
+
+DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy"
+PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20: (2.418, 75)}
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def sweep(policy: str, fs: list[int], episodes: int, task: str, condition: str, m: float, seed: int):
+    """Run the whole sweep as one program; returns (per-episode dict of arrays, wall seconds, sys)."""
+    params, act_cfg, norm = train.load_policy(policy)
+    hw = act_cfg.image_hw if act_cfg.use_images else None
+    sys = env.make(env.EnvConfig(task=task, image_hw=hw))
+    spec = rollout.PolicySpec(act_cfg=act_cfg)
+    n = len(fs) * episodes
+    pad = -n % len(jax.devices())  # lanes that only fill the last device
+    f_lane = np.concatenate([np.repeat(fs, episodes), np.full(pad, fs[0])])
+    ep = np.concatenate([np.tile(np.arange(episodes), len(fs)), np.arange(pad)])
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.asarray(ep))
+    conds = ep % 4 if condition == "all" else np.full(n + pad, env.CONDITIONS.index(condition))
+    t0 = time.time()
+    out = rollout.policy_episodes(sys, spec, params, norm, keys, conds, f_lane,
+                                  np.full(n + pad, m), sys.cfg.max_steps)
+    out = jax.tree.map(lambda x: np.asarray(x)[:n], out)
+    return out, time.time() - t0, sys
+
+
+def table(out: dict, fs: list[int]) -> list[dict]:
+    """Per-f summary: time of successful episodes, success rate with its 95 % interval, speed-up."""
+    rows = []
+    for f in fs:
+        sel = out["f"] == f
+        ok = out["success"][sel]
+        t = out["success_time"][sel][ok]
+        lo, hi = wilson(int(ok.sum()), int(sel.sum()))
+        fails = {k: int((out["failure"][sel] == i).sum()) for i, k in enumerate(env.FAILURES) if i}
+        rows.append({"f": f, "episodes": int(sel.sum()), "time_mean_s": float(t.mean()) if len(t) else float("nan"),
+                     "time_std_s": float(t.std()) if len(t) else float("nan"), "success": float(ok.mean()),
+                     "success_lo": lo, "success_hi": hi, **{f"fail_{k}": v for k, v in fails.items()}})
+    base = rows[0]["time_mean_s"]
+    for r in rows:
+        r["speedup"] = base / r["time_mean_s"] if r["time_mean_s"] == r["time_mean_s"] else float("nan")
+    return rows
+
+
+def print_table(rows: list[dict]) -> None:
+    """Table 1 layout, with the paper's numbers beside ours."""
+    print(f"{'f':>3} | {'elapsed time (s)':>17} | {'success (95% CI)':>22} | {'speed-up':>8} | paper: time, success")
+    for r in rows:
+        paper = PAPER.get(r["f"])
+        ps = f"{paper[0]:.3f} s, {paper[1]} %" if paper else "-"
+        print(f"{r['f']:>3} | {r['time_mean_s']:7.3f} ± {r['time_std_s']:5.3f}   | "
+              f"{100 * r['success']:5.1f} % [{100 * r['success_lo']:4.1f}, {100 * r['success_hi']:5.1f}] | "
+              f"{r['speedup']:7.2f}x | {ps}")
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    """Elapsed time and success rate against f."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    f = [r["f"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.errorbar(f, [r["time_mean_s"] for r in rows], yerr=[r["time_std_s"] for r in rows], marker="o",
+                label="ptejax sim: time")
+    pf = [k for k in PAPER if k in f] or list(PAPER)
+    ax.plot(pf, [PAPER[k][0] for k in pf], "k--", marker="x", label="paper: time")
+    ax.set_xlabel("proleptic variable f (steps)")
+    ax.set_ylabel("elapsed time of successful episodes (s)")
+    ax2 = ax.twinx()
+    ax2.plot(f, [100 * r["success"] for r in rows], color="tab:green", marker="s", label="ptejax sim: success")
+    ax2.set_ylabel("success (%)")
+    ax2.set_ylim(0, 105)
+    fig.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    tmp.replace(path)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", default=str(DEFAULT_POLICY), help="checkpoint folder (train_act.py's ckpt)")
+    p.add_argument("--f", type=int, nargs="+", default=[0, 5, 10, 15, 20])
+    p.add_argument("--episodes", type=int, default=100, help="episodes per f")
+    p.add_argument("--task", default="single", choices=sorted(env.TASKS))
+    p.add_argument("--condition", default="basic", choices=list(env.CONDITIONS) + ["all"])
+    p.add_argument("--m", type=float, default=0.05, help="ensemble weight slope (paper: 0.05)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--videos", type=int, default=1, help="videos per f (0: none)")
+    p.add_argument("--full", action="store_true", help="on a CPU, run the full default anyway")
+    p.add_argument("--out", default="runs/sweep_f")
+    args = p.parse_args()
+    on_cpu = jax.default_backend() == "cpu"
+    small = on_cpu and not args.full and args.episodes * len(args.f) > 16
+    episodes = 2 if small else args.episodes
+    if small:
+        print(f"CPU backend: running a small sweep ({len(args.f)} f x {episodes} episodes) instead of "
+              f"{len(args.f)} x {args.episodes}; pass --full for the whole default.")
+    out, wall, sys = sweep(args.policy, args.f, episodes, args.task, args.condition, args.m, args.seed)
+    steps = len(args.f) * episodes * sys.cfg.max_steps
+    print(f"{len(args.f) * episodes} episodes x {sys.cfg.max_steps} steps in {wall:.1f} s incl. compile "
+          f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")
+    if small:
+        full_s = wall * args.episodes / episodes
+        print(f"estimate for the full default on this machine: ~{full_s / 60:.0f} min (compile included once)")
+    rows = table(out, args.f)
+    print_table(rows)
+    outdir = Path(args.out)
+    config = {**vars(args), "episodes_run": episodes, "device": jax.devices()[0].device_kind,
+              "n_devices": len(jax.devices()), "wall_s": wall, "closed_loop_steps": steps,
+              "max_steps": sys.cfg.max_steps, "ctrl_hz": sys.cfg.ctrl_hz}
+    io.write_json(outdir / "results.json", {"config": config, "table": rows, "paper": PAPER})
+    io.write_csv(outdir / "table.csv", rows)
+    io.write_csv(outdir / "episodes.csv", [{"f": int(out["f"][i]), "condition": int(out["condition"][i]),
+                                            "success": bool(out["success"][i]),
+                                            "time_s": float(out["success_time"][i]),
+                                            "failure": env.FAILURES[int(out["failure"][i])]}
+                                           for i in range(len(out["f"]))])
+    plot(rows, outdir / "sweep.png")
+    if args.videos:
+        from ptejax import video
+        for f in args.f:
+            video.policy_video(args.policy, args.task, args.condition, f, args.m, args.seed,
+                               outdir / f"episode_f{f:02d}.mp4")
+    print(f"wrote {outdir}/results.json, table.csv, episodes.csv, sweep.png" + (", videos" if args.videos else ""))
+
+
+if __name__ == "__main__":
+    main()
