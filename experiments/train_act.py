@@ -53,20 +53,18 @@ def model_config(args, manifest) -> act.ACTConfig:
     """The preset, with overrides from the flags and shapes from the dataset manifest."""
     keys = manifest["keys"]
     over = {"state_dim": keys["state"]["shape"][0], "use_state": not args.no_state}
-    if args.use_images is not None:
-        over["use_images"] = args.use_images
-    for name in ("backbone", "kl_weight", "dropout"):
+    for name in ("use_images", "backbone", "kl_weight", "dropout"):
         if getattr(args, name) is not None:
             over[name] = getattr(args, name)
     if args.bf16:
         over["matmul_dtype"] = "bfloat16"
+    if "images" in keys:
+        _, h, w2, _ = keys["images"]["shape"]  # (3, H, 2W, 3) per step
+        over["image_hw"] = (h, w2 // 2)
     cfg = act.preset(args.preset, **over)
-    if cfg.use_images:
-        if "images" not in keys:
-            raise SystemExit(f"{args.data}: the model uses images but the dataset has none "
-                             f"(keys {sorted(keys)}); pass --state-only")
-        _, h, w2, _ = keys["images"]["shape"]
-        cfg = act.preset(args.preset, **over, image_hw=(h, w2 // 2))
+    if cfg.use_images and "images" not in keys:
+        raise SystemExit(f"{args.data}: the model uses images but the dataset has none "
+                         f"(keys {sorted(keys)}); pass --state-only")
     return cfg
 
 

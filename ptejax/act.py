@@ -21,7 +21,9 @@ float32 (LayerNorm, softmax and the residual stream stay float32).
 """
 
 import dataclasses
+import functools
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -57,6 +59,18 @@ class ACTConfig:
     gn_groups: int = 8
     matmul_dtype: str = "float32"  # "float32" | "bfloat16"
 
+    def __post_init__(self):
+        """Fail early, naming the field, on configs the model cannot build."""
+        if self.d_model % self.n_heads:
+            raise ValueError(f"d_model={self.d_model} is not divisible by n_heads={self.n_heads}")
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone={self.backbone!r}; expected one of {sorted(BACKBONES)}")
+        if self.matmul_dtype not in ("float32", "bfloat16"):
+            raise ValueError(f"matmul_dtype={self.matmul_dtype!r}; expected 'float32' or 'bfloat16'")
+        chans = self.cnn_channels if self.backbone == "cnn" else (self.resnet_width,)
+        if any(c % min(self.gn_groups, c) for c in chans):
+            raise ValueError(f"channels {chans} are not divisible into gn_groups={self.gn_groups}")
+
     @property
     def pair_hw(self) -> tuple:
         """(H, 2W): the height and width of one stereo pair image."""
@@ -84,7 +98,7 @@ class ACTConfig:
 
 PRESETS = {
     # CPU tests: trains in seconds.
-    "tiny": dict(d_model=32, n_heads=2, n_enc=1, n_dec=1, n_cvae=1, d_ff=64, latent=8,
+    "tiny": dict(d_model=32, n_heads=2, n_enc=1, n_dec=1, n_cvae=1, d_ff=64, latent=8, dropout=0.0,
                  image_hw=(16, 16), cnn_channels=(8, 16, 16), gn_groups=4, resnet_width=8),
     # The shipped policy: state + images, ~1 M params (~4 MB float32).
     "small": dict(d_model=128, n_heads=4, n_enc=2, n_dec=2, n_cvae=1, d_ff=256, latent=16,
@@ -105,9 +119,45 @@ def preset(name: str, **overrides) -> ACTConfig:
 # ----------------------------------------------------------------------------- layers
 
 
-def dense_init(key, d_in, d_out):
+class Init(NamedTuple):
+    """How to initialise one leaf: normal(0, std) if std > 0, else filled with `fill`."""
+
+    shape: tuple
+    std: float = 0.0
+    fill: float = 0.0
+
+
+def is_init(x) -> bool:
+    """Leaf test for parameter specs (an Init is a tuple, which jax.tree would descend into)."""
+    return isinstance(x, Init)
+
+
+def materialize(key, tree):
+    """Nested dict of Init -> nested dict of float32 arrays."""
+    leaves, treedef = jax.tree.flatten(tree, is_leaf=is_init)
+    return draw(key, tuple(leaves), treedef)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def draw(key, leaves, treedef):
+    """Arrays for the Init leaves, every random one sliced from ONE normal draw."""
+    # One draw, not one per leaf: eager per-leaf draws compile a PRNG program per distinct shape,
+    # which costs seconds of CPU compile even for the tiny model.
+    z = jax.random.normal(key, (sum(math.prod(x.shape) for x in leaves if x.std > 0),))
+    out, at = [], 0
+    for x in leaves:
+        n = math.prod(x.shape)
+        if x.std > 0:
+            out.append(z[at:at + n].reshape(x.shape) * x.std)
+            at += n
+        else:
+            out.append(jnp.full(x.shape, x.fill, jnp.float32))
+    return jax.tree.unflatten(treedef, out)
+
+
+def dense_spec(d_in, d_out):
     """Linear layer with fan-in scaled normal weights and zero bias."""
-    return {"w": jax.random.normal(key, (d_in, d_out)) / math.sqrt(d_in), "b": jnp.zeros(d_out)}
+    return {"w": Init((d_in, d_out), 1.0 / math.sqrt(d_in)), "b": Init((d_out,))}
 
 
 def dense(p, x, cfg):
@@ -117,9 +167,9 @@ def dense(p, x, cfg):
     return y + p["b"]
 
 
-def norm_init(d):
+def norm_spec(d):
     """LayerNorm / GroupNorm scale and bias."""
-    return {"scale": jnp.ones(d), "bias": jnp.zeros(d)}
+    return {"scale": Init((d,), fill=1.0), "bias": Init((d,))}
 
 
 def layer_norm(p, x, eps=1e-5):
@@ -154,18 +204,19 @@ def split(key, n):
 # ----------------------------------------------------------------------------- convolutions
 
 
-def conv_init(key, k, c_in, c_out):
+def conv_spec(k, c_in, c_out):
     """A k x k convolution (HWIO kernel), He-normal for the ReLU that follows."""
-    w = jax.random.normal(key, (k, k, c_in, c_out)) * math.sqrt(2.0 / (k * k * c_in))
-    return {"w": w, "b": jnp.zeros(c_out)}
+    return {"w": Init((k, k, c_in, c_out), math.sqrt(2.0 / (k * k * c_in))), "b": Init((c_out,))}
 
 
 def conv(p, x, stride, cfg):
-    """SAME-padded convolution of an (N, H, W, C) batch."""
+    """SAME-padded convolution of an (N, H, W, C) batch; the output is upcast to float32."""
+    # No preferred_element_type here: cuDNN convolutions want the output in the input dtype
+    # (they accumulate in float32 internally either way).
     y = jax.lax.conv_general_dilated(
         x.astype(cfg.mdt), p["w"].astype(cfg.mdt), (stride, stride), "SAME",
-        dimension_numbers=("NHWC", "HWIO", "NHWC"), preferred_element_type=jnp.float32)
-    return y + p["b"]
+        dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    return y.astype(jnp.float32) + p["b"]
 
 
 def conv_gn_relu(p, x, stride, cfg, relu=True):
@@ -175,17 +226,16 @@ def conv_gn_relu(p, x, stride, cfg, relu=True):
     return jax.nn.relu(y) if relu else y
 
 
-def cgr_init(key, k, c_in, c_out):
+def cgr_spec(k, c_in, c_out):
     """Params of conv_gn_relu."""
-    return {"conv": conv_init(key, k, c_in, c_out), "gn": norm_init(c_out)}
+    return {"conv": conv_spec(k, c_in, c_out), "gn": norm_spec(c_out)}
 
 
-def cnn_init(key, cfg):
+def cnn_spec(cfg):
     """Plain CNN: per stage a stride-2 conv and a residual stride-1 conv."""
     stages, c_in = [], 3
-    for key, c in zip(jax.random.split(key, len(cfg.cnn_channels)), cfg.cnn_channels):
-        k1, k2 = jax.random.split(key)
-        stages.append({"down": cgr_init(k1, 3, c_in, c), "res": cgr_init(k2, 3, c, c)})
+    for c in cfg.cnn_channels:
+        stages.append({"down": cgr_spec(3, c_in, c), "res": cgr_spec(3, c, c)})
         c_in = c
     return {"stages": stages}
 
@@ -198,19 +248,18 @@ def cnn_apply(p, x, cfg):
     return x
 
 
-def resnet18_init(key, cfg):
+def resnet18_spec(cfg):
     """ResNet-18 layout (7x7/2 stem, max-pool, 4 stages of 2 basic blocks), GroupNorm."""
     w = cfg.resnet_width
-    keys = iter(jax.random.split(key, 32))
-    p = {"stem": cgr_init(next(keys), 7, 3, w), "stages": []}
+    p = {"stem": cgr_spec(7, 3, w), "stages": []}
     c_in = w
     for i, c in enumerate([w, 2 * w, 4 * w, 8 * w]):
         blocks = []
         for b in range(2):
             stride = 2 if (i > 0 and b == 0) else 1
-            blk = {"c1": cgr_init(next(keys), 3, c_in, c), "c2": cgr_init(next(keys), 3, c, c)}
+            blk = {"c1": cgr_spec(3, c_in, c), "c2": cgr_spec(3, c, c)}
             if stride != 1 or c_in != c:
-                blk["proj"] = cgr_init(next(keys), 1, c_in, c)
+                blk["proj"] = cgr_spec(1, c_in, c)
             blocks.append(blk)
             c_in = c
         p["stages"].append(blocks)
@@ -230,11 +279,11 @@ def resnet18_apply(p, x, cfg):
     return x
 
 
-BACKBONES = {"cnn": (cnn_init, cnn_apply), "resnet18": (resnet18_init, resnet18_apply)}
+BACKBONES = {"cnn": (cnn_spec, cnn_apply), "resnet18": (resnet18_spec, resnet18_apply)}
 
 
 def backbone_fns(cfg):
-    """(init, apply) of cfg.backbone."""
+    """(spec, apply) of cfg.backbone."""
     if cfg.backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {cfg.backbone!r}; expected one of {sorted(BACKBONES)}")
     return BACKBONES[cfg.backbone]
@@ -242,8 +291,8 @@ def backbone_fns(cfg):
 
 def feature_shape(cfg) -> tuple:
     """(h, w, C) of the backbone's feature grid for one stereo pair (shape work at init time)."""
-    init_fn, apply_fn = backbone_fns(cfg)
-    p = jax.eval_shape(lambda: init_fn(jax.random.PRNGKey(0), cfg))
+    spec_fn, apply_fn = backbone_fns(cfg)
+    p = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, jnp.float32), spec_fn(cfg), is_leaf=is_init)
     x = jax.ShapeDtypeStruct((1, *cfg.pair_hw, 3), jnp.float32)
     return jax.eval_shape(lambda p, x: apply_fn(p, x, cfg), p, x).shape[1:]
 
@@ -259,11 +308,9 @@ def prep_images(images, cfg):
 # ----------------------------------------------------------------------------- transformer
 
 
-def attn_init(key, d):
+def attn_spec(d):
     """Multi-head attention projections."""
-    kq, kk, kv, ko = jax.random.split(key, 4)
-    return {"q": dense_init(kq, d, d), "k": dense_init(kk, d, d),
-            "v": dense_init(kv, d, d), "o": dense_init(ko, d, d)}
+    return {name: dense_spec(d, d) for name in ("q", "k", "v", "o")}
 
 
 def attention(p, x_q, x_kv, cfg, kv_mask=None):
@@ -282,10 +329,9 @@ def attention(p, x_q, x_kv, cfg, kv_mask=None):
     return dense(p["o"], out.reshape(x_q.shape[0], -1), cfg)  # (Tq, D)
 
 
-def mlp_init(key, d, d_ff):
+def mlp_spec(d, d_ff):
     """Two-layer FFN."""
-    k1, k2 = jax.random.split(key)
-    return {"fc": dense_init(k1, d, d_ff), "proj": dense_init(k2, d_ff, d)}
+    return {"fc": dense_spec(d, d_ff), "proj": dense_spec(d_ff, d)}
 
 
 def mlp(p, x, cfg, key, train):
@@ -294,12 +340,10 @@ def mlp(p, x, cfg, key, train):
     return dense(p["proj"], h, cfg)
 
 
-def enc_layer_init(key, cfg):
+def enc_layer_spec(cfg):
     """Pre-LN self-attention block."""
-    k1, k2 = jax.random.split(key)
     d = cfg.d_model
-    return {"ln1": norm_init(d), "attn": attn_init(k1, d), "ln2": norm_init(d),
-            "mlp": mlp_init(k2, d, cfg.d_ff)}
+    return {"ln1": norm_spec(d), "attn": attn_spec(d), "ln2": norm_spec(d), "mlp": mlp_spec(d, cfg.d_ff)}
 
 
 def enc_layer(p, x, cfg, key, train, mask=None):
@@ -311,12 +355,11 @@ def enc_layer(p, x, cfg, key, train, mask=None):
     return x + dropout(k2, mlp(p["mlp"], h, cfg, k3, train), cfg.dropout, train)
 
 
-def dec_layer_init(key, cfg):
+def dec_layer_spec(cfg):
     """Pre-LN decoder block: self-attention, cross-attention, FFN."""
-    k1, k2, k3 = jax.random.split(key, 3)
     d = cfg.d_model
-    return {"ln1": norm_init(d), "self": attn_init(k1, d), "ln2": norm_init(d),
-            "cross": attn_init(k2, d), "ln3": norm_init(d), "mlp": mlp_init(k3, d, cfg.d_ff)}
+    return {"ln1": norm_spec(d), "self": attn_spec(d), "ln2": norm_spec(d),
+            "cross": attn_spec(d), "ln3": norm_spec(d), "mlp": mlp_spec(d, cfg.d_ff)}
 
 
 def dec_layer(p, x, memory, cfg, key, train):
@@ -330,10 +373,9 @@ def dec_layer(p, x, memory, cfg, key, train):
     return x + dropout(k3, mlp(p["mlp"], h, cfg, k4, train), cfg.dropout, train)
 
 
-def stack_init(key, cfg, n, layer_init):
+def stack_spec(cfg, n, layer_spec):
     """n layers and a final LayerNorm."""
-    return {"layers": [layer_init(k, cfg) for k in jax.random.split(key, n)],
-            "ln": norm_init(cfg.d_model)}
+    return {"layers": [layer_spec(cfg) for _ in range(n)], "ln": norm_spec(cfg.d_model)}
 
 
 def encoder(p, x, cfg, key, train, mask=None):
@@ -362,37 +404,37 @@ def n_tokens(cfg) -> tuple:
     return base, cfg.n_obs * CAMERAS * h * w
 
 
-def init(key, cfg: ACTConfig) -> dict:
-    """All parameters as a nested dict of float32 arrays."""
-    ks = iter(jax.random.split(key, 16))
+def spec(cfg: ACTConfig) -> dict:
+    """The parameter tree as Init leaves (shapes and init scales; no arrays)."""
     d = cfg.d_model
-    p = {"pose_proj": dense_init(next(ks), cfg.pose_dim, d),
-         "latent_proj": dense_init(next(ks), cfg.latent, d),
-         "pos": 0.02 * jax.random.normal(next(ks), (sum(n_tokens(cfg)), d)),
-         "encoder": stack_init(next(ks), cfg, cfg.n_enc, enc_layer_init),
-         "queries": 0.02 * jax.random.normal(next(ks), (cfg.chunk, d)),
-         "decoder": stack_init(next(ks), cfg, cfg.n_dec, dec_layer_init),
-         "head": dense_init(next(ks), d, cfg.action_dim),
-         "cvae": cvae_init(next(ks), cfg)}
+    p = {"pose_proj": dense_spec(cfg.pose_dim, d),
+         "latent_proj": dense_spec(cfg.latent, d),
+         "pos": Init((sum(n_tokens(cfg)), d), 0.02),  # learned position of every encoder token
+         "encoder": stack_spec(cfg, cfg.n_enc, enc_layer_spec),
+         "queries": Init((cfg.chunk, d), 0.02),
+         "decoder": stack_spec(cfg, cfg.n_dec, dec_layer_spec),
+         "head": dense_spec(d, cfg.action_dim),
+         "cvae": cvae_spec(cfg)}
     if cfg.use_state:
-        p["state_proj"] = dense_init(next(ks), cfg.state_dim, d)
+        p["state_proj"] = dense_spec(cfg.state_dim, d)
     if cfg.use_images:
-        init_fn, _ = backbone_fns(cfg)
-        p["backbone"] = init_fn(next(ks), cfg)
-        p["img_proj"] = dense_init(next(ks), feature_shape(cfg)[-1], d)
+        p["backbone"] = backbone_fns(cfg)[0](cfg)
+        p["img_proj"] = dense_spec(feature_shape(cfg)[-1], d)
     return p
 
 
-def cvae_init(key, cfg):
+def cvae_spec(cfg):
     """CVAE encoder over [CLS, pose_t, action chunk]."""
-    ks = jax.random.split(key, 6)
     d = cfg.d_model
-    return {"cls": 0.02 * jax.random.normal(ks[0], (d,)),
-            "pose_proj": dense_init(ks[1], cfg.pose_dim, d),
-            "action_proj": dense_init(ks[2], cfg.action_dim, d),
-            "pos": 0.02 * jax.random.normal(ks[3], (cfg.chunk + 2, d)),
-            "encoder": stack_init(ks[4], cfg, cfg.n_cvae, enc_layer_init),
-            "out": dense_init(ks[5], d, 2 * cfg.latent)}
+    return {"cls": Init((d,), 0.02), "pose_proj": dense_spec(cfg.pose_dim, d),
+            "action_proj": dense_spec(cfg.action_dim, d), "pos": Init((cfg.chunk + 2, d), 0.02),
+            "encoder": stack_spec(cfg, cfg.n_cvae, enc_layer_spec),
+            "out": dense_spec(d, 2 * cfg.latent)}
+
+
+def init(key, cfg: ACTConfig) -> dict:
+    """All parameters as a nested dict of float32 arrays."""
+    return materialize(key, spec(cfg))
 
 
 def cvae_encode(p, cfg, pose, actions, is_pad, key, train):
@@ -476,7 +518,7 @@ def count_params(params) -> int:
 
 def conv_flops(cfg) -> int:
     """Forward multiply-add FLOPs (2 per MAC) of the backbone for ONE stereo pair."""
-    init_fn, apply_fn = backbone_fns(cfg)
+    backbone_fns(cfg)  # validates cfg.backbone
     flops = 0
     h, w = cfg.pair_hw
 

@@ -305,19 +305,25 @@ def sample_indices(key, dev_ds, batch_size, chunk, n_obs=2):
     return obs_idx, act_idx, is_pad
 
 
-def sample(key, dev_ds, batch_size, chunk, n_obs=2) -> dict:
+def sample(key, dev_ds, batch_size, chunk, n_obs=2, sharding=None) -> dict:
     """A normalised training batch (jittable; runs inside the train step).
 
+    `sharding` (e.g. NamedSharding(mesh, P("data"))) splits the batch axis over devices before
+    the gathers, so each device gathers only its own examples from its replica of the data.
     Returns {"obs": {"pose": (B, n_obs, 26), "state": (B, n_obs, S), ["images": (B, n_obs, 3,
     H, 2W, 3) uint8]}, "action": (B, k, 26), "is_pad": (B, k) bool}.
     """
-    obs_idx, act_idx, is_pad = sample_indices(key, dev_ds, batch_size, chunk, n_obs)
+    idx = sample_indices(key, dev_ds, batch_size, chunk, n_obs)
+    if sharding is not None:
+        idx = jax.lax.with_sharding_constraint(idx, sharding)
+    obs_idx, act_idx, is_pad = idx
     arrays, norm = dev_ds["arrays"], dev_ds["norm"]
     obs = {k: normalize(norm, k, arrays[k][obs_idx]) for k in ("pose", "state") if k in arrays}
     if "images" in arrays:
         obs["images"] = arrays["images"][obs_idx]
     action = normalize(norm, "action", arrays["action"][act_idx])
-    return {"obs": obs, "action": action, "is_pad": is_pad}
+    batch = {"obs": obs, "action": action, "is_pad": is_pad}
+    return batch if sharding is None else jax.lax.with_sharding_constraint(batch, sharding)
 
 
 # ----------------------------------------------------------------------------- synthetic data

@@ -82,8 +82,8 @@ def replicated(mesh) -> NamedSharding:
 def train_step(state, dev_ds, key, cfg, ocfg, batch_size, mesh):
     """Sample a batch on device, take one AdamW step. Returns (state, metrics)."""
     k_batch, k_model = jax.random.split(key)
-    batch = data.sample(k_batch, dev_ds, batch_size, cfg.chunk, cfg.n_obs)
-    batch = jax.lax.with_sharding_constraint(batch, NamedSharding(mesh, P("data")))
+    batch = data.sample(k_batch, dev_ds, batch_size, cfg.chunk, cfg.n_obs,
+                        sharding=NamedSharding(mesh, P("data")))  # (B, ...) split over devices
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
     (_, metrics), grads = grad_fn(state.params, cfg, batch, k_model)
     params, opt = optim.update(grads, state.opt, state.params, ocfg)
@@ -238,6 +238,18 @@ def plot_losses(csv_path, png_path):
 # ----------------------------------------------------------------------------- loop
 
 
+def start_state(out, cfg, ocfg, tcfg, ds, key, resume, log) -> TrainState:
+    """Fresh state, or the checkpoint in `out` when resuming (fresh if there is none)."""
+    ckpt = Path(out) / CKPT
+    if resume and ckpt.exists():
+        state = restore_state(ckpt, cfg, ocfg, tcfg, ds)
+        log(f"resumed {ckpt} at step {int(state.opt.step)}")
+        return state
+    if resume:
+        log(f"--resume: no checkpoint at {ckpt}, starting fresh")
+    return init_state(key, cfg)
+
+
 def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=None, mesh=None,
         progress=True, log=print) -> TrainState:
     """Train on `ds`, writing out_dir/{config.json, loss.csv, loss.png, ckpt/}.
@@ -256,29 +268,16 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     mesh = make_mesh() if mesh is None else mesh
     if tcfg.batch % mesh.size:
         raise ValueError(f"batch {tcfg.batch} is not divisible by the {mesh.size} devices")
-    rep = replicated(mesh)
     k_init, k_train = jax.random.split(jax.random.PRNGKey(tcfg.seed))
-    ckpt = out / CKPT
-    if resume and ckpt.exists():
-        state = restore_state(ckpt, cfg, ocfg, tcfg, ds)
-        log(f"resumed {ckpt} at step {int(state.opt.step)}")
-    else:
-        if resume:
-            log(f"--resume: no checkpoint at {ckpt}, starting fresh")
-        state = init_state(k_init, cfg)
-    state = jax.device_put(state, rep)
-    start = int(state.opt.step)
+    state = jax.device_put(start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log), replicated(mesh))
+    start, end = int(state.opt.step), min(tcfg.steps, stop_at or tcfg.steps)
     data.write_json(out / "config.json", run_meta(cfg, ocfg, tcfg, ds))
-    dev_ds = data.to_device(ds, rep)
-    loss_log = LossLog(out / "loss.csv", start)
-    end = tcfg.steps if stop_at is None else min(stop_at, tcfg.steps)
-    pending, t0 = [], time.time()
-    bar = tqdm(range(start, end), initial=start, total=tcfg.steps, disable=not progress,
-               dynamic_ncols=True)
+    dev_ds = data.to_device(ds, replicated(mesh))
+    loss_log, pending, t0 = LossLog(out / "loss.csv", start), [], time.time()
+    bar = tqdm(range(start, end), initial=start, total=tcfg.steps, disable=not progress, dynamic_ncols=True)
     for step in bar:
-        key = jax.random.fold_in(k_train, step)
-        state, metrics = jit_train_step(state, dev_ds, key, cfg=cfg, ocfg=ocfg,
-                                        batch_size=tcfg.batch, mesh=mesh)
+        state, metrics = jit_train_step(state, dev_ds, jax.random.fold_in(k_train, step), cfg=cfg,
+                                        ocfg=ocfg, batch_size=tcfg.batch, mesh=mesh)
         pending.append((step + 1, metrics))
         done = step + 1
         if done % tcfg.log_every == 0 or done == end:

@@ -1,0 +1,135 @@
+"""The ACT model: shapes per variant, keys, z = 0 inference, padding masks, bf16, FLOP estimate."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ptejax import act
+
+S = 5
+APPLY = jax.jit(act.apply, static_argnums=1, static_argnames="train")  # one compile per signature
+
+
+def example(cfg, seed=0):
+    """One random normalised observation and action chunk for cfg."""
+    rng = np.random.default_rng(seed)
+    h, w2 = cfg.pair_hw
+    obs = {"pose": rng.normal(size=(2, 26)).astype(np.float32),
+           "state": rng.normal(size=(2, S)).astype(np.float32),
+           "images": rng.integers(0, 256, (2, 3, h, w2, 3), dtype=np.uint8)}
+    actions = rng.normal(size=(cfg.chunk, 26)).astype(np.float32)
+    return obs, actions
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    cfg = act.preset("tiny", state_dim=S)
+    return cfg, act.init(jax.random.PRNGKey(0), cfg)
+
+
+@pytest.mark.parametrize("over", [dict(), dict(use_images=False), dict(backbone="resnet18"),
+                                  dict(use_state=False)])
+def test_shapes_and_finiteness(over):
+    cfg = act.preset("tiny", state_dim=S, **over)
+    params = act.init(jax.random.PRNGKey(0), cfg)
+    assert ("backbone" in params) == cfg.use_images and ("state_proj" in params) == cfg.use_state
+    obs, actions = example(cfg)
+    pred, mu, logvar = APPLY(params, cfg, obs, actions, np.zeros(25, bool))
+    assert pred.shape == (25, 26) and mu.shape == logvar.shape == (cfg.latent,)
+    assert np.isfinite(pred).all()
+
+
+def test_train_needs_a_key(tiny):
+    cfg, params = tiny
+    obs, actions = example(cfg)
+    with pytest.raises(ValueError, match="needs a PRNG key"):
+        act.apply(params, cfg, obs, actions, train=True)
+
+
+def test_inference_uses_z_zero(tiny):
+    cfg, params = tiny
+    obs, actions = example(cfg)
+    pred, mu, logvar = APPLY(params, cfg, obs)
+    assert not mu.any() and not logvar.any()
+    # Feeding actions whose CVAE encoding is exactly mu = 0 must give the same chunk: make the
+    # CVAE output layer zero so mu = 0 for any input.
+    zeroed = {**params, "cvae": {**params["cvae"], "out": jax.tree.map(jnp.zeros_like, params["cvae"]["out"])}}
+    pred_z0, mu0, _ = APPLY(zeroed, cfg, obs, actions, np.zeros(25, bool))
+    assert not mu0.any()
+    np.testing.assert_allclose(pred, pred_z0, rtol=1e-5, atol=1e-6)
+
+
+def test_padded_actions_do_not_matter(tiny):
+    cfg, params = tiny
+    obs, actions = example(cfg)
+    pad = np.arange(cfg.chunk) >= 10
+    _, mu1, lv1 = APPLY(params, cfg, obs, actions, pad)
+    junk = actions.copy()
+    junk[10:] = 1e3
+    _, mu2, lv2 = APPLY(params, cfg, obs, junk, pad)
+    np.testing.assert_allclose(mu1, mu2, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(lv1, lv2, rtol=1e-5, atol=1e-6)
+
+
+def test_keys_drive_dropout_and_latent():
+    cfg = act.preset("tiny", state_dim=S, use_images=False, dropout=0.5)
+    params = act.init(jax.random.PRNGKey(0), cfg)
+    obs, actions = example(cfg)
+    f = jax.jit(lambda k, train: act.apply(params, cfg, obs, actions, key=k, train=train)[0],
+                static_argnums=1)
+    a, b, c = f(jax.random.PRNGKey(1), True), f(jax.random.PRNGKey(1), True), f(jax.random.PRNGKey(2), True)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    e1, e2 = f(jax.random.PRNGKey(1), False), f(jax.random.PRNGKey(2), False)
+    np.testing.assert_array_equal(e1, e2)  # train=False: deterministic whatever the key
+
+
+def test_infer_world_units_vmap_jit(tiny):
+    cfg, params = tiny
+    rng = np.random.default_rng(1)
+    norm = {k: {"mean": rng.normal(size=d).astype(np.float32), "std": rng.uniform(0.5, 2, d).astype(np.float32)}
+            for k, d in (("pose", 26), ("state", S), ("action", 26))}
+    obs, _ = example(cfg)
+    raw = {"pose": obs["pose"] * norm["pose"]["std"] + norm["pose"]["mean"],
+           "state": obs["state"] * norm["state"]["std"] + norm["state"]["mean"], "images": obs["images"]}
+    want = APPLY(params, cfg, obs)[0] * norm["action"]["std"] + norm["action"]["mean"]
+    batch = jax.tree.map(lambda x: np.stack([x, x, x]), raw)
+    batched = jax.jit(jax.vmap(act.infer, in_axes=(None, None, None, 0)), static_argnums=1)
+    got = batched(params, cfg, norm, batch)
+    assert got.shape == (3, 25, 26)
+    np.testing.assert_allclose(got[2], want, rtol=1e-4, atol=1e-4)
+
+
+def test_bf16_close_to_f32(tiny):
+    cfg, params = tiny
+    obs, actions = example(cfg)
+    ref = APPLY(params, cfg, obs, actions, np.zeros(25, bool))[0]
+    cfg16 = act.preset("tiny", state_dim=S, matmul_dtype="bfloat16")
+    out = APPLY(params, cfg16, obs, actions, np.zeros(25, bool))[0]
+    assert out.dtype == jnp.float32
+    assert float(jnp.abs(out - ref).max()) < 0.1 * float(jnp.abs(ref).max())
+
+
+def test_presets_and_config_round_trip():
+    sizes = {}
+    for name in ("tiny", "small", "base"):
+        cfg = act.preset(name)
+        shapes = jax.eval_shape(lambda: act.init(jax.random.PRNGKey(0), cfg))
+        sizes[name] = act.count_params(shapes)
+        assert act.ACTConfig.from_dict(cfg.to_dict()) == cfg
+    assert sizes["tiny"] < 1e5 and sizes["small"] * 4 <= 5e6 and sizes["base"] > 5e6
+    with pytest.raises(ValueError, match="unknown preset"):
+        act.preset("huge")
+    with pytest.raises(ValueError, match="unknown ACTConfig field"):
+        act.ACTConfig.from_dict({"d_modle": 3})
+
+
+def test_flop_estimate_matches_xla(tiny):
+    cfg, params = tiny
+    obs, actions = example(cfg)
+    compiled = APPLY.lower(params, cfg, obs, actions, np.zeros(25, bool)).compile()
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    ratio = cost["flops"] / act.forward_flops(cfg)
+    assert 0.8 < ratio < 1.25, ratio

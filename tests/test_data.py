@@ -1,0 +1,153 @@
+"""Dataset format round trip, clear errors on bad input, and on-device sampling vs a NumPy reference."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from ptejax import data
+
+HW = (4, 5)  # per-eye image size for these tests
+
+
+def write(path, n_shards=2, images=True, state_dim=3):
+    """A small dataset on disk; returns (manifest, the raw (episodes, lengths, seeds) per shard)."""
+    w = data.DatasetWriter(path, {"task": "test", "seed": np.int64(7)})
+    raw = []
+    for i in range(n_shards):
+        eps, lengths, seeds = data.synthetic(3, t_max=9, state_dim=state_dim,
+                                             image_hw=HW if images else None, seed=i, min_len=2)
+        eps["qpos"] = np.random.default_rng(i).normal(size=(3, 9, 4)).astype(np.float32)
+        w.add(eps, lengths, seeds)
+        raw.append((eps, lengths, seeds))
+    return w.close(), raw
+
+
+def test_round_trip_and_stats(tmp_path):
+    m, raw = write(tmp_path / "ds")
+    ds = data.load(tmp_path / "ds")
+    lengths = np.concatenate([r[1] for r in raw])
+    assert m["n_episodes"] == 6 and m["n_steps"] == lengths.sum() == len(ds.arrays["pose"])
+    np.testing.assert_array_equal(ds.lengths, lengths)
+    np.testing.assert_array_equal(ds.seeds, np.concatenate([r[2] for r in raw]))
+    assert ds.arrays["images"].dtype == np.uint8 and ds.arrays["images"].shape[1:] == (3, 4, 10, 3)
+    # Episode e, step t of shard s lands at starts[e] + t.
+    eps1, len1, _ = raw[1]
+    e = 3 + 1
+    np.testing.assert_array_equal(ds.arrays["action"][ds.starts[e]: ds.starts[e] + len1[1]],
+                                  eps1["action"][1, : len1[1]])
+    valid = np.concatenate([r[0]["pose"][b, :n] for r in raw for b, n in enumerate(r[1])])
+    np.testing.assert_allclose(ds.norm["pose"]["mean"], valid.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(ds.norm["pose"]["std"], np.maximum(valid.std(0), data.STD_FLOOR),
+                               rtol=1e-4)
+    assert ds.manifest["config"] == {"task": "test", "seed": 7}
+    sub = data.load(tmp_path / "ds", keys=["pose", "action"])
+    assert set(sub.arrays) == {"pose", "action"}
+
+
+def test_stray_and_partial_files_are_ignored(tmp_path):
+    write(tmp_path / "ds", n_shards=1)
+    np.savez(tmp_path / "ds" / "shard_00009.npz", pose=np.zeros((1, 26)))  # not in the manifest
+    (tmp_path / "ds" / ".shard_00001.npz.tmp-123").write_bytes(b"partial")
+    ds = data.load(tmp_path / "ds")
+    assert len(ds.lengths) == 3
+
+
+def test_no_temp_files_left_and_no_overwrite(tmp_path):
+    write(tmp_path / "ds", n_shards=1)
+    assert sorted(os.listdir(tmp_path / "ds")) == ["manifest.json", "shard_00000.npz"]
+    with pytest.raises(FileExistsError, match="manifest.json"):
+        data.DatasetWriter(tmp_path / "ds", {})
+
+
+def test_checksum_mismatch_names_the_file(tmp_path):
+    write(tmp_path / "ds")
+    shard = tmp_path / "ds" / "shard_00001.npz"
+    raw = bytearray(shard.read_bytes())
+    raw[-100] ^= 0xFF
+    shard.write_bytes(bytes(raw))
+    with pytest.raises(data.DatasetError, match=r"shard_00001\.npz: sha256"):
+        data.load(tmp_path / "ds")
+
+
+def test_missing_shard_and_manifest(tmp_path):
+    write(tmp_path / "ds")
+    with pytest.raises(FileNotFoundError, match="no manifest"):
+        data.load(tmp_path / "nowhere")
+    (tmp_path / "ds" / "shard_00000.npz").unlink()
+    with pytest.raises(FileNotFoundError, match=r"shard_00000\.npz: listed in the manifest but missing"):
+        data.load(tmp_path / "ds")
+
+
+def test_manifest_mismatches(tmp_path):
+    write(tmp_path / "ds")
+    path = tmp_path / "ds" / "manifest.json"
+    good = json.loads(path.read_text())
+    bad = json.loads(path.read_text())
+    bad["version"] = 99
+    path.write_text(json.dumps(bad))
+    with pytest.raises(data.DatasetError, match="version 99, expected"):
+        data.load(tmp_path / "ds")
+    bad = json.loads(json.dumps(good))
+    bad["keys"]["state"]["shape"] = [5]
+    path.write_text(json.dumps(bad))
+    with pytest.raises(data.DatasetError,
+                       match=r"shard_00000\.npz: 'state' is float32\[\d+, 3\], manifest says"):
+        data.load(tmp_path / "ds", verify=False)
+    path.write_text(json.dumps(good))
+    with pytest.raises(data.DatasetError, match=r"keys \['nope'\] requested"):
+        data.load(tmp_path / "ds", keys=["pose", "nope"])
+
+
+def test_writer_rejects_inconsistent_shards(tmp_path):
+    w = data.DatasetWriter(tmp_path / "ds", {})
+    eps, lengths, seeds = data.synthetic(2, t_max=5, state_dim=3)
+    w.add(eps, lengths, seeds)
+    eps2, lengths2, seeds2 = data.synthetic(2, t_max=5, state_dim=4)
+    with pytest.raises(data.DatasetError, match="differ from the first shard"):
+        w.add(eps2, lengths2, seeds2)
+    with pytest.raises(data.DatasetError, match="missing keys"):
+        w.add({"pose": eps["pose"]}, lengths, seeds)
+
+
+def np_sample(ds, idx, chunk):
+    """Reference example for flat step index idx: obs at t-1 (clamped) and t, the action chunk."""
+    e = np.searchsorted(ds.starts, idx, side="right") - 1
+    start, length, t = ds.starts[e], ds.lengths[e], idx - ds.starts[e]
+    obs = [start + max(t - 1, 0), idx]
+    acts = [start + min(t + j, length - 1) for j in range(chunk)]
+    pad = [t + j >= length for j in range(chunk)]
+    return obs, acts, np.array(pad)
+
+
+def test_sample_matches_reference():
+    eps, lengths, seeds = data.synthetic(5, t_max=12, state_dim=3, image_hw=HW, min_len=2)
+    ds = data.from_episodes(eps, lengths, seeds)
+    dev = data.to_device(ds)
+    key = jax.random.PRNGKey(3)
+    batch = jax.jit(data.sample, static_argnums=(2, 3))(key, dev, 64, 7)
+    i = np.asarray(jax.random.randint(key, (64,), 0, len(ds.arrays["pose"])))  # the same draw
+    nrm = lambda k, x: (x - ds.norm[k]["mean"]) / ds.norm[k]["std"]
+    close = lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-5)
+    for b in range(64):
+        obs, acts, pad = np_sample(ds, i[b], 7)
+        close(batch["obs"]["pose"][b], nrm("pose", ds.arrays["pose"][obs]))
+        close(batch["obs"]["state"][b], nrm("state", ds.arrays["state"][obs]))
+        np.testing.assert_array_equal(batch["obs"]["images"][b], ds.arrays["images"][obs])
+        close(batch["action"][b], nrm("action", ds.arrays["action"][acts]))
+        np.testing.assert_array_equal(batch["is_pad"][b], pad)
+    first = np.isin(i, ds.starts)  # at t = 0 the t-1 observation repeats t
+    assert first.any()
+    np.testing.assert_array_equal(batch["obs"]["pose"][first, 0], batch["obs"]["pose"][first, 1])
+    assert batch["is_pad"].any() and not batch["is_pad"][:, 0].any()
+    assert batch["obs"]["images"].dtype == np.uint8
+
+
+def test_normalize_round_trip():
+    eps, lengths, _ = data.synthetic(3, t_max=8, state_dim=3)
+    ds = data.from_episodes(eps, lengths)
+    x = ds.arrays["action"][:5]
+    back = data.unnormalize(ds.norm, "action", data.normalize(ds.norm, "action", x))
+    np.testing.assert_allclose(back, x, rtol=1e-5, atol=1e-5)
