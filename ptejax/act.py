@@ -429,7 +429,9 @@ def cvae_spec(cfg):
     return {"cls": Init((d,), 0.02), "pose_proj": dense_spec(cfg.pose_dim, d),
             "action_proj": dense_spec(cfg.action_dim, d), "pos": Init((cfg.chunk + 2, d), 0.02),
             "encoder": stack_spec(cfg, cfg.n_cvae, enc_layer_spec),
-            "out": dense_spec(d, 2 * cfg.latent)}
+            # Zero init: mu = logvar = 0 (KL = 0) at the start, so the beta-weighted KL does not
+            # dominate the first gradients.
+            "out": {"w": Init((d, 2 * cfg.latent)), "b": Init((2 * cfg.latent,))}}
 
 
 def init(key, cfg: ACTConfig) -> dict:
