@@ -43,6 +43,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ptejax import io
+
 FORMAT, VERSION = "ptejax-dataset", 1
 MANIFEST = "manifest.json"
 REQUIRED = ("pose", "state", "action")
@@ -70,24 +72,11 @@ def sha256(path) -> str:
 
 
 def atomic_write(path, write_fn):
-    """Write via write_fn(file) to a temp file beside `path`, fsync, then os.replace onto it."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write_fn(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Write bytes via write_fn(file) to a temp file beside `path`, fsync, then rename (ptejax.io)."""
+    return io.atomic_write(path, write_fn, binary=True)
 
 
-def write_json(path, obj):
-    """Atomically write `obj` as indented JSON."""
-    text = json.dumps(obj, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
-    atomic_write(path, lambda f: f.write(text.encode()))
+write_json = io.write_json
 
 
 def norm_to_json(norm) -> dict:

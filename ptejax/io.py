@@ -8,14 +8,16 @@ import tempfile
 from pathlib import Path
 
 
-def atomic_write(path: str | os.PathLike, write) -> Path:
-    """Call write(file) on a temp file next to path, then rename it over path."""
+def atomic_write(path: str | os.PathLike, write, binary: bool = False) -> Path:
+    """Call write(file) on a temp file next to path, fsync, then rename it over path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", newline="") as f:
+        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})) as f:
             write(f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
