@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# Device call 1: collect demonstrations, train the state and image policies, benchmarks.
+# Device job: collect demonstrations, train the state and image policies, benchmarks.
 # Results are packed into $OUT/results.tgz (json, csv, logs) and $OUT/policies.tgz (checkpoints).
 set -u
 export PYTHONUNBUFFERED=1 XLA_FLAGS=--xla_gpu_triton_gemm_any=true
-OUT=${OUT:-runs/gpu1}; R=runs/gpu1; mkdir -p $R $OUT
+OUT=${OUT:-runs/gpu_train}; R=runs/gpu_train; mkdir -p $R $OUT
 log() { echo "== $(date +%T) $*" | tee -a $R/log.txt; }
 run() { local t=$1; shift; log "$*"; timeout $t "$@" 2>&1 | grep -v -i 'warp\|it/s\]' | tee -a $R/log.txt; }
 pack() { tar czf $OUT/results.tgz --exclude='*.npz' --exclude='demos_*' $R 2>/dev/null;
@@ -11,13 +11,10 @@ pack() { tar czf $OUT/results.tgz --exclude='*.npz' --exclude='demos_*' $R 2>/de
 trap pack EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee $R/gpu.txt
 python -c "import jax; print(jax.__version__, jax.devices())" | tee -a $R/gpu.txt
-run 170 python experiments/collect_demos.py --task single --episodes 1000 --batch 500 --out $R/demos_single
+run 170 python experiments/collect_demos.py --task single --episodes 800 --batch 400 --out $R/demos_single
 du -sh $R/demos_single | tee -a $R/log.txt
-run 120 python experiments/train_act.py --data $R/demos_single --out $R/act_state --preset small --state-only \
+run 100 python experiments/train_act.py --data $R/demos_single --out $R/act_state --preset small --state-only \
     --steps 6000 --batch 256 --lr 3e-4 --ckpt-every 500 --no-progress
-run 170 python experiments/train_act.py --data $R/demos_single --out $R/act_image --preset small --images --no-state \
+run 150 python experiments/train_act.py --data $R/demos_single --out $R/act_image --preset small --images --no-state \
     --steps 6000 --batch 256 --lr 3e-4 --ckpt-every 500 --no-progress
-run 60 python experiments/bench_env.py --batches 1 64 1024 4096 --task single --out $R/bench_env_single.json
-run 40 python experiments/bench_ensemble.py --batches 1 1024 8192 --out $R/bench_ensemble.json
-run 60 python experiments/bench_render.py --batches 64 1024 4096 --out $R/bench_render.json
 log done
