@@ -1,0 +1,257 @@
+"""Issue 7, experiments 1 and 2: four-block sorting, its failure breakdown, and PTE on four blocks.
+
+    python experiments/four_block.py --policy runs/act_four/ckpt                 # f = 0 and 19, 100 episodes each
+    python experiments/four_block.py --policy P --f 0 19 --sweep 13 16 22 --episodes 100 --batch 256
+
+Every (f, episode) lane is one closed-loop episode (observe -> ACT -> PTE ensembler -> physics) with
+the failure detectors of ptejax.metrics carried in the scan; the lanes run as fixed-size jitted,
+device-sharded batches (one compile). Episode e has condition e % 4 and key fold_in(seed, e) for
+every f, so the f values are compared on the same layouts. The demonstrator (ptejax.expert, the
+data's own ExpertConfig) runs the same number of episodes for its time and failure breakdown.
+Writes results.json (config, per-f table, demonstrator row, paper), table.csv, episodes.csv,
+four_block.png and one video per f of --video-f. On a CPU, without --full, it runs 2 episodes per f.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # run from a checkout
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ptejax import env, expert, io, metrics, rollout, rollout_metrics, train  # noqa: E402
+
+PAPER = {"f0": {"episodes": 60, "success": 0.65, "colour_error": 0.12, "covariate_shift": 0.18,
+                "dropped_while_grasping": 0.05},
+         "teleoperator_s": 34.0, "act_f0_s": 41.0, "act_f0_s_one_run": 37.0, "pte_f": 19, "pte_s": [12.0, 13.0]}
+FAILS = metrics.CLASSES[1:]
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def episode_keys(seed: int, episodes) -> jax.Array:
+    """Key of episode e: fold_in(PRNGKey(seed), e), as in sweep_f and video.policy_video."""
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.asarray(episodes))
+
+
+def batched(run, n: int, batch: int, *lanes) -> dict:
+    """Call run(*lanes[i:i + batch]) over fixed-size batches (the last one padded); concatenated host dicts."""
+    outs = []
+    for s in range(0, n, batch):
+        idx = np.minimum(np.arange(s, s + batch), n - 1)  # pad by repeating the last lane
+        outs.append(jax.device_get(run(*[np.asarray(x)[idx] for x in lanes])))
+    return {k: np.concatenate([o[k] for o in outs])[:n] for k in outs[0]}
+
+
+def run_policy(policy: str, fs: list[int], episodes: int, m: float, seed: int, batch: int,
+               mcfg: metrics.MetricsConfig, seconds: float | None):
+    """All (f, episode) lanes: per-lane dict of arrays, wall seconds and the env."""
+    params, act_cfg, norm = train.load_policy(policy)
+    hw = tuple(act_cfg.image_hw) if act_cfg.use_images else None
+    sys_ = env.make(env.EnvConfig(task="four", image_hw=hw, max_seconds=seconds))
+    probe = rollout_metrics.Probe(spec=rollout.PolicySpec(act_cfg=act_cfg), mcfg=mcfg)
+    f_lane = np.repeat(fs, episodes)
+    ep = np.tile(np.arange(episodes), len(fs))
+    keys = np.asarray(episode_keys(seed, ep))
+    run = lambda k, c, f: rollout_metrics.policy_episodes(sys_, probe, params, norm, k, c, f,
+                                                          np.full(len(f), m), sys_.cfg.max_steps)
+    t0 = time.time()
+    out = batched(run, len(f_lane), batch, keys, ep % 4, f_lane)
+    return out | {"episode": ep}, time.time() - t0, sys_
+
+
+def run_expert(episodes: int, seed: int, batch: int, mcfg: metrics.MetricsConfig,
+               seconds: float | None) -> tuple[dict, float]:
+    """The demonstrator on episodes 0..episodes-1 (its own key convention), with failure records."""
+    sys_ = env.make(env.EnvConfig(task="four", max_seconds=seconds))
+    ecfg = expert.ExpertConfig.for_task("four")
+    ep = np.arange(episodes)
+    run = lambda k, c: rollout_metrics.expert_episodes(sys_, jnp.asarray(k), jnp.asarray(c), sys_.cfg.max_steps,
+                                                       ecfg, mcfg)
+    t0 = time.time()
+    out = batched(run, episodes, batch, np.asarray(episode_keys(seed + 1, ep)), ep % 4)
+    return out | {"episode": ep}, time.time() - t0
+
+
+def summarise(out: dict, sel: np.ndarray) -> dict:
+    """Success (95 % CI), time of successful episodes and the failure breakdown of the selected episodes."""
+    n, ok = int(sel.sum()), out["success"][sel]
+    t = out["success_time"][sel][ok]
+    lo, hi = wilson(int(ok.sum()), n)
+    counts = metrics.counts(out["class"][sel])
+    return {"episodes": n, "success": float(ok.mean()) if n else float("nan"), "success_lo": lo, "success_hi": hi,
+            "time_mean_s": float(t.mean()) if len(t) else float("nan"),
+            "time_std_s": float(t.std()) if len(t) else float("nan"),
+            **{k: counts[k] / max(n, 1) for k in FAILS}, **{f"n_{k}": counts[k] for k in metrics.CLASSES},
+            "stalled": int(out["stalled"][sel].sum()), "conflict": int(out["conflict"][sel].sum()),
+            "grasp_drop": int(out["grasp_drop"][sel].sum()), "off_table": int(out["off_table"][sel].sum())}
+
+
+def table(out: dict, fs: list[int]) -> list[dict]:
+    """One row per f, with the speed-up over f = fs[0]."""
+    rows = [{"f": f, **summarise(out, out["f"] == f)} for f in fs]
+    for r in rows:
+        r["speedup"] = rows[0]["time_mean_s"] / r["time_mean_s"] if r["time_mean_s"] > 0 else float("nan")
+    return rows
+
+
+def print_table(rows: list[dict], demo: dict | None) -> None:
+    """Success, time and failure breakdown per f, the demonstrator and the paper."""
+    head = f"{'':>10} | {'success (95% CI)':>21} | {'time (s)':>13} | " + " | ".join(f"{k[:14]:>14}" for k in FAILS)
+    print(head)
+    line = lambda name, r: print(f"{name:>10} | {100 * r['success']:5.1f} % [{100 * r['success_lo']:4.1f}, "
+                                 f"{100 * r['success_hi']:5.1f}] | {r['time_mean_s']:5.1f} ± {r['time_std_s']:4.1f} | "
+                                 + " | ".join(f"{100 * r[k]:12.1f} %" for k in FAILS))
+    for r in rows:
+        line(f"f={r['f']}", r)
+    if demo:
+        line("expert", demo)
+    p = PAPER["f0"]
+    print(f"{'paper f=0':>10} | {100 * p['success']:5.1f} % ({p['episodes']} runs)   | "
+          f"{PAPER['act_f0_s']:5.1f}         | " + " | ".join(f"{100 * p[k]:12.1f} %" if k in p else f"{'-':>14}"
+                                                             for k in FAILS))
+    print(f"paper: teleoperator {PAPER['teleoperator_s']} s, ACT {PAPER['act_f0_s']} s, "
+          f"PTE-ACT (f={PAPER['pte_f']}) {PAPER['pte_s'][0]:g}-{PAPER['pte_s'][1]:g} s")
+
+
+def plot(rows: list[dict], demo: dict | None, path: Path) -> None:
+    """Left: outcome shares per f (and the demonstrator, the paper's f = 0); right: time against f."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    cols = [(f"f={r['f']}", r) for r in rows] + ([("expert", demo)] if demo else [])
+    cols.append(("paper f=0", {"success": PAPER["f0"]["success"], **{k: PAPER["f0"].get(k, 0.0) for k in FAILS}}))
+    bottom = np.zeros(len(cols))
+    for name in metrics.CLASSES:
+        v = np.array([100 * (c["success"] if name == "success" else c[name]) for _, c in cols])
+        ax.bar([c for c, _ in cols], v, bottom=bottom, label=name)
+        bottom += v
+    ax.set_ylabel("episodes (%)")
+    ax.legend(fontsize=7)
+    f = [r["f"] for r in rows]
+    bx.errorbar(f, [r["time_mean_s"] for r in rows], yerr=[r["time_std_s"] for r in rows], marker="o",
+                label="ptejax policy (successful episodes)")
+    if demo:
+        bx.axhline(demo["time_mean_s"], color="gray", ls=":", label="ptejax demonstrator")
+    bx.axhline(PAPER["teleoperator_s"], color="k", ls=":", label="paper: teleoperator")
+    bx.plot([0], [PAPER["act_f0_s"]], "kx", label="paper: ACT (f=0)")
+    bx.plot([PAPER["pte_f"]] * 2, PAPER["pte_s"], "k+-", label="paper: PTE-ACT")
+    bx.set_xlabel("proleptic variable f")
+    bx.set_ylabel("time to sort four blocks (s)")
+    bx.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    tmp.replace(path)
+
+
+def episode_rows(out: dict, dt: float) -> list[dict]:
+    """One CSV row per episode."""
+    keys = ("f", "episode", "condition", "success", "success_time", "stalled", "conflict", "grasp_drop",
+            "off_table", "colour_error", "blowup", "stall_s", "conflict_s", "drop_s", "wrong_s", "blowup_s",
+            "last_progress_s",
+            "n_lifted", "n_sorted", "n_wrong")
+    rows = []
+    for i in range(len(out["class"])):
+        row = {k: out[k][i].item() for k in keys if k in out}
+        rows.append(row | {"class": metrics.CLASSES[int(out["class"][i])]})
+    return rows
+
+
+def parse():
+    """Command-line arguments."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", required=True, help="four-block checkpoint (train_act.py's run dir or ckpt)")
+    p.add_argument("--f", type=int, nargs="+", default=[0, PAPER["pte_f"]], help="f values (the first is the baseline)")
+    p.add_argument("--sweep", type=int, nargs="*", default=[15, 17, 21, 23], help="more f values around the paper's")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per f (conditions in turn)")
+    p.add_argument("--expert-episodes", type=int, default=None,
+                   help="demonstrator episodes (default: --episodes; 0: none)")
+    p.add_argument("--m", type=float, default=0.05, help="ensemble weight slope (paper: 0.05)")
+    p.add_argument("--batch", type=int, default=256, help="lanes per jitted batch (a multiple of the device count)")
+    p.add_argument("--stall-s", type=float, default=metrics.MetricsConfig.stall_s)
+    p.add_argument("--conflict-s", type=float, default=metrics.MetricsConfig.conflict_s)
+    p.add_argument("--seconds", type=float, default=None, help="episode length (default: the env's, 75 s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--video-f", type=int, nargs="*", default=None,
+                   help="one video per f (default: the first two f; no values: no videos)")
+    p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
+    p.add_argument("--out", default="runs/four_block")
+    return p.parse_args()
+
+
+def device_batch(want: int, lanes: int) -> int:
+    """A batch size that is a multiple of the device count, at most `want` and no larger than needed."""
+    n = len(jax.devices())
+    return min(max(n, want - want % n), -(-lanes // n) * n)
+
+
+def sizes(args) -> tuple[list[int], int, int]:
+    """f values, episodes per f and demonstrator episodes; 2 each on a CPU unless --full."""
+    fs = list(dict.fromkeys(args.f + args.sweep))
+    small = jax.default_backend() == "cpu" and not args.full
+    episodes = min(args.episodes, 2) if small else args.episodes
+    n_exp = episodes if args.expert_episodes is None else args.expert_episodes
+    if small:
+        n_exp = min(n_exp, 2)
+        print(f"CPU backend: {len(fs)} f x {episodes} episodes, {n_exp} demonstrations; --full for all of it")
+    return fs, episodes, n_exp
+
+
+def write(outdir: Path, config: dict, rows: list[dict], demo, out: dict, demo_out, dt: float) -> None:
+    """results.json, table.csv, episodes.csv and the plot."""
+    io.write_json(outdir / "results.json", {"config": config, "table": rows, "expert": demo, "paper": PAPER})
+    demo_row = [{k: "expert" if k == "f" else demo.get(k, float("nan")) for k in rows[0]}] if demo else []
+    io.write_csv(outdir / "table.csv", rows + demo_row)
+    demo_eps = [{"f": "expert", **r} for r in episode_rows(demo_out, dt)] if demo else []
+    io.write_csv(outdir / "episodes.csv", episode_rows(out, dt) + demo_eps)
+    plot(rows, demo, outdir / "four_block.png")
+
+
+def main():
+    args = parse()
+    fs, episodes, n_exp = sizes(args)
+    batch = device_batch(args.batch, len(fs) * episodes)
+    mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
+    out, wall, sys_ = run_policy(args.policy, fs, episodes, args.m, args.seed, batch, mcfg, args.seconds)
+    print(f"{len(out['f'])} policy episodes x {sys_.cfg.max_steps} steps in {wall:.0f} s incl. compile "
+          f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")
+    demo, demo_out, demo_wall = None, None, 0.0
+    if n_exp:
+        demo_out, demo_wall = run_expert(n_exp, args.seed, device_batch(args.batch, n_exp), mcfg, args.seconds)
+        demo = summarise(demo_out, np.ones(n_exp, bool)) | {"plan_mean_s": float(demo_out["plan_s"].mean())}
+        print(f"{n_exp} demonstrator episodes in {demo_wall:.0f} s")
+    rows = table(out, fs)
+    print_table(rows, demo)
+    config = {**vars(args), "f_all": fs, "episodes_run": episodes, "expert_episodes_run": n_exp,
+              "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()), "batch": batch,
+              "wall_s": wall, "expert_wall_s": demo_wall, "max_steps": sys_.cfg.max_steps,
+              "ctrl_hz": sys_.cfg.ctrl_hz, "metrics": mcfg}
+    outdir = Path(args.out)
+    write(outdir, config, rows, demo, out, demo_out, sys_.cfg.ctrl_dt)
+    for f in (fs[:2] if args.video_f is None else args.video_f):
+        from ptejax import video
+        video.policy_video(args.policy, "four", "all", f, args.m, args.seed, outdir / f"episode_f{f:02d}.mp4",
+                           max_steps=sys_.cfg.max_steps)
+    print(f"wrote {outdir}/results.json, table.csv, episodes.csv, four_block.png and the videos")
+
+
+if __name__ == "__main__":
+    main()

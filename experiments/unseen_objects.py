@@ -1,0 +1,249 @@
+"""Issue 7, experiment 3: objects the policy never saw, and which box it puts each one in.
+
+    python experiments/unseen_objects.py --policy runs/act_four_img/ckpt        # 50 episodes per object, f = 0
+    python experiments/unseen_objects.py --policy P --objects purple_2stud blue_2stud --episodes 100 --f 0 10
+
+The paper (Sec. 4.5): blue 4-stud and purple 2-stud blocks went to the blue box, green 3-stud and
+yellow-green odd-shaped blocks to the yellow box. Here each episode holds ONE object on the table,
+at a random four-block slot with a random yaw, in one of the four conditions in turn; the policy
+(trained on yellow and blue 2-stud blocks) runs closed loop and the box the object first settles
+in (env metrics, frozen at done) is counted, with the failure class (ptejax.metrics) otherwise.
+Only an image policy without the privileged state can be asked this: obs["state"] holds an is_blue
+flag, not the colour, so a state policy is refused. Objects of the same shape share one compiled
+program. Writes results.json, table.csv, episodes.csv, unseen_objects.png and --videos videos.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # run from a checkout
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+from ptejax import ensemble, env, io, metrics, render, rollout, rollout_metrics, scene, train  # noqa: E402
+from ptejax.control import ACTION_DIM  # noqa: E402
+
+# name: (shape, colour, the box the paper's policy chose); the last two are seen controls
+OBJECTS = {
+    "blue_4stud": (scene.BlockShape(half=(0.06, 0.015, 0.0125), studs=4, mass=0.06), "blue", "blue"),
+    "green_3stud": (scene.BlockShape(half=(0.045, 0.015, 0.0125), studs=3, mass=0.045), "green", "yellow"),
+    "purple_2stud": (scene.TWO_STUD, "purple", "blue"),
+    "yellow_green_square": (scene.BlockShape(half=(0.02, 0.02, 0.0125), studs=2, mass=0.04), "yellow_green", "yellow"),
+    "yellow_2stud": (scene.TWO_STUD, "yellow", "yellow"),
+    "blue_2stud": (scene.TWO_STUD, "blue", "blue"),
+}
+BOXES = ("yellow", "blue", "none")
+
+
+def object_model(shape: scene.BlockShape) -> mujoco.MjModel:
+    """The scene with one block of `shape`, plus a hidden 'colour sink' geom below the floor."""
+    spec = mujoco.MjSpec.from_file(str(scene.SCENE_XML))
+    scene._add_block(spec, 0, shape)
+    scene._add_pairs(spec, 1)
+    spec.worldbody.add_geom(name="colour_sink", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.001, 0, 0],
+                            pos=[0, 0, -2.0], contype=0, conaffinity=0, material="mat_default")
+    return spec.compile()
+
+
+def object_sys(cfg: env.EnvConfig, shape: scene.BlockShape, color: str) -> env.Sys:
+    """The env with one object of any shape and colour.
+
+    env.geom_rgba paints the geoms in idx.block_parts yellow or blue (by block_color); here they
+    name the hidden sink instead, so the object keeps `color` from Sys.rgba in the policy's images
+    and in videos alike. Poses, contacts and metrics use the object itself (idx.block_geom).
+    """
+    model = object_model(shape)
+    idx = scene.index(model)
+    rgba = render.default_rgba(model)
+    rgba[list(idx.block_parts[0])] = scene.COLORS[color]
+    idx = dataclasses.replace(idx, block_parts=((model.geom("colour_sink").id,),))
+    base = env.make(cfg)  # the same arms and qpos layout: its rest pose serves
+    return dataclasses.replace(base, model=mjx.put_model(model), rgba=jnp.asarray(rgba), idx=idx)
+
+
+def layouts(key: jax.Array, n: int, half_z: float) -> tuple[jax.Array, jax.Array]:
+    """n starts: a random four-block slot, jittered as env._sample_four does, and a random yaw."""
+    ks, kj, kr = jax.random.split(key, 3)
+    gx, gy = jnp.meshgrid(jnp.array([-0.21, -0.075, 0.075, 0.21]), jnp.array([-0.075, 0.07]))
+    slots = jnp.stack([gx.ravel(), gy.ravel()], -1)  # (8, 2)
+    xy = slots[jax.random.randint(ks, (n,), 0, 8)] + jax.random.uniform(kj, (n, 2), minval=-0.015, maxval=0.015)
+    pos = jnp.concatenate([xy, jnp.full((n, 1), half_z + 1e-4)], -1)[:, None]  # (n, 1, 3)
+    return pos, jax.random.uniform(kr, (n, 1), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+
+
+def box_colour(box: np.ndarray, swapped: np.ndarray) -> np.ndarray:
+    """Per episode: 'yellow', 'blue' or 'none' for box index 0 right / 1 left / -1 (and the layout)."""
+    yellow_side = np.where(swapped, 1, 0)
+    return np.where(box < 0, "none", np.where(box == yellow_side, "yellow", "blue"))
+
+
+def run_object(name: str, policy, cfg: env.EnvConfig, args, mcfg) -> dict:
+    """All episodes of one object, in fixed-size batches: host dict of per-episode arrays."""
+    params, act_cfg, norm = policy
+    shape, color, _ = OBJECTS[name]
+    sys_ = object_sys(cfg, shape, color)
+    probe = rollout_metrics.Probe(spec=rollout.PolicySpec(act_cfg=act_cfg), mcfg=mcfg)
+    lanes = np.arange(len(args.f) * args.episodes_run)
+    f_lane, ep = np.repeat(args.f, args.episodes_run), lanes % args.episodes_run
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(args.seed), i))(jnp.asarray(ep))
+    pos, yaw = layouts(jax.random.PRNGKey(args.seed + 1), args.episodes_run, shape.half[2])
+    outs = []
+    for s in range(0, len(lanes), args.batch_run):
+        idx = np.minimum(np.arange(s, s + args.batch_run), len(lanes) - 1)
+        e = ep[idx]
+        outs.append(jax.device_get(rollout_metrics.policy_episodes(
+            sys_, probe, params, norm, np.asarray(keys)[idx], e % 4, f_lane[idx], np.full(len(idx), args.m),
+            sys_.cfg.max_steps, starts=(np.asarray(pos)[e], np.asarray(yaw)[e]))))
+    out = {k: np.concatenate([o[k] for o in outs])[:len(lanes)] for k in outs[0]}
+    return out | {"episode": ep, "object": np.full(len(lanes), name),
+                  "box_colour": box_colour(out["box"][:, 0], out["swapped"])}
+
+
+def table(results: dict, fs: list[int]) -> list[dict]:
+    """Counts of the box each object went to, per f, beside the paper's choice."""
+    rows = []
+    for name, out in results.items():
+        for f in fs:
+            sel = out["f"] == f
+            counts = {b: int((out["box_colour"][sel] == b).sum()) for b in BOXES}
+            fails = metrics.counts(out["class"][sel & (out["box_colour"] == "none")])
+            rows.append({"object": name, "colour": OBJECTS[name][1], "studs": OBJECTS[name][0].studs, "f": f,
+                         "episodes": int(sel.sum()), **{f"{b}_box": c for b, c in counts.items()},
+                         "paper_box": OBJECTS[name][2],
+                         **{f"none_{k}": v for k, v in fails.items() if k != "success"}})
+    return rows
+
+
+def print_table(rows: list[dict]) -> None:
+    """One line per (object, f)."""
+    print(f"{'object':>20} {'f':>3} | {'yellow box':>10} {'blue box':>9} {'neither':>8} | paper")
+    for r in rows:
+        print(f"{r['object']:>20} {r['f']:>3} | {r['yellow_box']:>10} {r['blue_box']:>9} {r['none_box']:>8} | "
+              f"{r['paper_box']} box")
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    """Stacked bars: share of episodes per box, per object (first f)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = [r for r in rows if r["f"] == rows[0]["f"]]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    names = [f"{r['object']}\n(paper: {r['paper_box']})" for r in rows]
+    bottom = np.zeros(len(rows))
+    for b, colour in zip(BOXES, ("gold", "royalblue", "lightgray")):
+        v = np.array([100 * r[f"{b}_box"] / max(r["episodes"], 1) for r in rows])
+        ax.bar(names, v, bottom=bottom, color=colour, label=f"{b} box" if b != "none" else "neither box")
+        bottom += v
+    ax.set_ylabel(f"episodes (%), f = {rows[0]['f']}")
+    ax.tick_params(axis="x", labelsize=7)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    tmp.replace(path)
+
+
+def object_video(name: str, policy, cfg: env.EnvConfig, args, out: Path) -> None:
+    """Episode 0 of one object at the first f, as an MP4 (ptejax.video's writer and policy step)."""
+    from ptejax import video
+    params, act_cfg, norm = policy
+    shape, color, _ = OBJECTS[name]
+    sys_ = object_sys(cfg, shape, color)
+    key = jax.random.fold_in(jax.random.PRNGKey(args.seed), 0)
+    pos, yaw = layouts(jax.random.PRNGKey(args.seed + 1), 1, shape.half[2])
+    state = jax.jit(lambda k, p, y: env.set_blocks(sys_, env.reset(sys_, k, 0), p, y))(key, pos[0], yaw[0])
+    carry = (state, ensemble.init(act_cfg.chunk, ACTION_DIM), rollout._policy_obs(state.obs, act_cfg), jnp.array(True))
+    aux = (params, norm, jnp.int32(args.f[0]), jnp.float32(args.m))
+    label = f"{name} | basic | PTE f={args.f[0]}"
+    video.write(out, sys_, video.PolicyStep(rollout.PolicySpec(act_cfg=act_cfg)), aux, carry, state, label,
+                sys_.cfg.max_steps, video.VideoConfig())
+
+
+def parse():
+    """Command-line arguments."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", required=True, help="an image policy without state (train_act.py --images --no-state)")
+    p.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=list(OBJECTS))
+    p.add_argument("--episodes", type=int, default=50, help="episodes per object and f")
+    p.add_argument("--f", type=int, nargs="+", default=[0])
+    p.add_argument("--m", type=float, default=0.05)
+    p.add_argument("--seconds", type=float, default=30.0, help="episode length (s)")
+    p.add_argument("--batch", type=int, default=256, help="lanes per jitted batch (a multiple of the device count)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--videos", type=int, default=len(OBJECTS), help="videos of the first N objects (0: none)")
+    p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
+    p.add_argument("--out", default="runs/unseen_objects")
+    return p.parse_args()
+
+
+def check_policy(path: str, act_cfg) -> None:
+    """Refuse a policy that reads the privileged state or no images."""
+    if not act_cfg.use_images or act_cfg.use_state:
+        raise SystemExit(f"{path}: use_images={act_cfg.use_images}, use_state={act_cfg.use_state}. "
+                         "Unseen colours test what a policy reads from its cameras; one that reads the privileged "
+                         "state (its is_blue flag) cannot be asked. Train one with train_act.py --images --no-state.")
+
+
+def sizes(args) -> None:
+    """Set args.episodes_run (2 on a CPU unless --full) and args.batch_run (a multiple of the device count)."""
+    small = jax.default_backend() == "cpu" and not args.full
+    args.episodes_run = min(args.episodes, 2) if small else args.episodes
+    n_dev, lanes = len(jax.devices()), len(args.f) * args.episodes_run
+    args.batch_run = min(max(n_dev, args.batch - args.batch % n_dev), -(-lanes // n_dev) * n_dev)
+    if small:
+        print(f"CPU backend: {args.episodes_run} episodes per object (not {args.episodes}); --full for all of it")
+
+
+def write(outdir: Path, args, results: dict, rows: list[dict], walls: dict) -> None:
+    """results.json, table.csv, episodes.csv and the plot."""
+    spec = {k: {"shape": v[0], "colour": v[1], "rgba": scene.COLORS[v[1]], "paper_box": v[2]}
+            for k, v in OBJECTS.items() if k in args.objects}
+    config = {**vars(args), "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()),
+              "wall_s": walls, "objects_spec": spec}
+    io.write_json(outdir / "results.json", {"config": config, "table": rows})
+    io.write_csv(outdir / "table.csv", rows)
+    eps = [{"object": str(o["object"][i]), "f": int(o["f"][i]), "episode": int(o["episode"][i]),
+            "condition": int(o["condition"][i]), "box": str(o["box_colour"][i]),
+            "class": metrics.CLASSES[int(o["class"][i])], "stalled": bool(o["stalled"][i]),
+            "grasp_drop": bool(o["grasp_drop"][i]), "off_table": bool(o["off_table"][i]),
+            "blowup": bool(o["blowup"][i])}
+           for o in results.values() for i in range(len(o["f"]))]
+    io.write_csv(outdir / "episodes.csv", eps)
+    plot(rows, outdir / "unseen_objects.png")
+
+
+def main():
+    args = parse()
+    policy = train.load_policy(args.policy)
+    check_policy(args.policy, policy[1])
+    sizes(args)
+    cfg = env.EnvConfig(task="single", image_hw=tuple(policy[1].image_hw), max_seconds=args.seconds)
+    results, walls = {}, {}
+    for name in args.objects:
+        t0 = time.time()
+        results[name] = run_object(name, policy, cfg, args, metrics.MetricsConfig())
+        walls[name] = time.time() - t0
+        print(f"{name}: {len(args.f) * args.episodes_run} episodes in {walls[name]:.0f} s incl. compile", flush=True)
+    rows = table(results, args.f)
+    print_table(rows)
+    outdir = Path(args.out)
+    write(outdir, args, results, rows, walls)
+    for name in args.objects[:args.videos]:
+        object_video(name, policy, cfg, args, outdir / f"{name}.mp4")
+    print(f"wrote {outdir}/results.json, table.csv, episodes.csv, unseen_objects.png"
+          + (f" and {min(args.videos, len(args.objects))} videos" if args.videos else ""))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,162 @@
+"""Failure classification (ptejax.metrics) on constructed states, and the rollouts that carry it."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ptejax import act, env, metrics, rollout, rollout_metrics, scene
+from ptejax.metrics import CLASSES, NEVER
+
+MCFG = metrics.MetricsConfig(stall_s=1.5, conflict_s=0.5)  # short, so that a 2.25 s scene shows them
+STEPS = 45
+X = scene.BOX_X
+SCENES = ("success", "wrong_box", "off_table", "in_the_air", "stalled", "conflict")
+
+
+def _layout(name: str, colors):
+    """Block centres (4, 3), yaws (4,) and start linear velocities (4, 3) of one constructed scene."""
+    side = np.where(colors == env.BLUE, -1.0, 1.0)  # not swapped: yellow right, blue left
+    table = np.array([[-0.21, -0.075], [-0.075, 0.07], [0.075, -0.075], [0.21, 0.07]])
+    pos = np.concatenate([table, np.full((4, 1), 0.0126)], 1)
+    vel = np.zeros((4, 3))
+    if name in ("success", "wrong_box"):  # every block 2 cm above its box floor, two per box side by side
+        slot = np.array([np.sum(side[:i] == side[i]) for i in range(4)])
+        pos = np.stack([side * X + 0.04 * (1 - 2 * slot), np.zeros(4), np.full(4, 0.033)], 1)
+        if name == "wrong_box":
+            pos[0, 0] = -pos[0, 0]
+    elif name == "off_table":
+        pos[0] = [0.1, 0.32, 0.0126]
+        vel[0] = [0.0, 1.5, 0.0]
+    elif name == "in_the_air":
+        pos[1] = [0.0, 0.05, 0.15]
+    return pos, np.zeros(4), vel
+
+
+def _targets(rest: jax.Array, name: str) -> jax.Array:
+    """Hold the rest pose (26,), or (conflict) send both TCPs to 8 cm apart above the table centre."""
+    a = rest.reshape(2, 13)
+    if name == "conflict":
+        a = a.at[0, :3].set(jnp.array([0.04, -0.1, 0.15])).at[1, :3].set(jnp.array([-0.04, -0.1, 0.15]))
+    return a.reshape(26)
+
+
+@pytest.fixture(scope="module")
+def scenes(four_sys):
+    """Final records of the constructed scenes: one jitted, vmapped program builds and runs them all."""
+    colors = np.array([env.YELLOW, env.BLUE, env.YELLOW, env.BLUE])
+    pos, yaw, vel = (np.stack(x).astype(np.float32) for x in zip(*(_layout(n, colors) for n in SCENES)))
+    conflict = jnp.array([n == "conflict" for n in SCENES])
+
+    @jax.jit
+    def run(pos, yaw, vel, conflict):
+        def one(pos, yaw, vel, conflict):
+            state = env.reset(four_sys, jax.random.PRNGKey(0), 0)
+            state = env.set_blocks(four_sys, state, pos, yaw, color=jnp.asarray(colors), vel=vel)
+            target = jnp.where(conflict, _targets(state.target, "conflict"), state.target)
+
+            def body(carry, _):
+                s, m = carry
+                s = env.step(four_sys, s, target)
+                return (s, metrics.update(MCFG, four_sys, m, s)), None
+            (s, m), _ = jax.lax.scan(body, (state, metrics.init(4)), None, length=STEPS)
+            return rollout_metrics.record(four_sys, s, m)
+        return jax.vmap(one)(pos, yaw, vel, conflict)
+    out = jax.device_get(run(pos, yaw, vel, conflict))
+    return {name: {k: v[i] for k, v in out.items()} for i, name in enumerate(SCENES)}
+
+
+@pytest.mark.parametrize("name, cls", [("success", "success"), ("wrong_box", "colour_error"),
+                                       ("off_table", "dropped_while_grasping"),
+                                       ("in_the_air", "dropped_while_grasping"),
+                                       ("stalled", "covariate_shift"), ("conflict", "covariate_shift")])
+def test_constructed_scene_class(scenes, name, cls):
+    assert CLASSES[int(scenes[name]["class"])] == cls, {k: v for k, v in scenes[name].items()}
+
+
+def test_constructed_scene_flags(scenes):
+    s = scenes
+    assert bool(s["success"]["success"]) and int(s["success"]["n_sorted"]) == 4
+    assert list(s["success"]["box"]) == [0, 1, 0, 1]  # yellow right (0), blue left (1)
+    assert bool(s["wrong_box"]["colour_error"]) and int(s["wrong_box"]["n_wrong"]) == 1
+    assert list(s["wrong_box"]["box"]) == [1, 1, 0, 1]
+    assert bool(s["off_table"]["off_table"]) and not bool(s["off_table"]["stalled"])
+    assert bool(s["in_the_air"]["grasp_drop"]) and not bool(s["in_the_air"]["off_table"])
+    assert float(s["in_the_air"]["drop_s"]) < float(s["in_the_air"]["stall_s"])
+    assert bool(s["stalled"]["stalled"]) and not bool(s["stalled"]["conflict"]) and not bool(s["stalled"]["grasp_drop"])
+    assert float(s["stalled"]["stall_s"]) == pytest.approx(MCFG.stall_s + 0.05, abs=0.051)
+    assert bool(s["conflict"]["conflict"]) and float(s["conflict"]["conflict_s"]) < float(s["conflict"]["stall_s"])
+    for name in ("success", "wrong_box", "off_table", "in_the_air", "stalled"):
+        assert not bool(s[name]["conflict"]), name
+    for name in SCENES:
+        assert not bool(s[name]["blowup"]), name
+
+
+def _state(**kw) -> metrics.MetricsState:
+    return metrics.init(4).replace(**{k: jnp.asarray(v) for k, v in kw.items()})
+
+
+def test_classify_takes_the_first_failure():
+    c = lambda m, ok=False: CLASSES[int(metrics.classify(m, jnp.array(ok)))]
+    assert c(_state(), ok=True) == "success"
+    assert c(_state(drop_t=30, stall_t=10), ok=True) == "success"
+    assert c(_state()) == "timeout"
+    assert c(_state(drop_t=30, stall_t=10)) == "covariate_shift"
+    assert c(_state(drop_t=5, stall_t=10)) == "dropped_while_grasping"
+    assert c(_state(conflict_t=7, drop_t=9)) == "covariate_shift"
+    assert c(_state(wrong_since=jnp.array([NEVER, 40, NEVER, NEVER]), stall_t=50)) == "colour_error"
+    assert c(_state(wrong_since=jnp.array([NEVER, 40, NEVER, NEVER]), stall_t=20)) == "covariate_shift"
+    assert c(_state(drop_t=5, blowup_t=30)) == "sim_error"  # the record after a blow-up is not trusted
+    assert c(_state(blowup_t=30), ok=True) == "success"
+
+
+def test_progress_counts_each_arm_once():
+    """A block lifted again by the same arm (a loop) is no progress; by the other arm (a handover) it is."""
+    m = metrics.init(1)
+    high = jnp.array([[0.0, 0.0, 0.10]])
+    grab = lambda arm: jnp.array([[arm == 0, arm == 1]])
+    none = jnp.zeros(1, bool)
+    lifted, best, last = metrics._progress(metrics.MetricsConfig(), m, grab(0), high, none, jnp.int32(5))
+    assert int(last) == 5
+    m = m.replace(lifted_by=lifted, best_sorted=best, last_progress=last)
+    _, _, last = metrics._progress(metrics.MetricsConfig(), m, grab(0), high, none, jnp.int32(9))
+    assert int(last) == 5
+    _, _, last = metrics._progress(metrics.MetricsConfig(), m, grab(1), high, none, jnp.int32(9))
+    assert int(last) == 9
+    _, _, last = metrics._progress(metrics.MetricsConfig(), m, grab(1), high * 0.1, none, jnp.int32(9))
+    assert int(last) == 5  # held but not lifted above lift_z
+    _, _, last = metrics._progress(metrics.MetricsConfig(), m, grab(0), high, jnp.ones(1, bool), jnp.int32(11))
+    assert int(last) == 11  # a block newly sorted
+
+
+def test_frozen_once_done(four_sys):
+    """After the env's outcome is final the detectors no longer change (like env.update_metrics)."""
+    @jax.jit
+    def late_update(m):
+        state = env.reset(four_sys, jax.random.PRNGKey(0), 0).replace(t=jnp.int32(10_000))
+        return metrics.update(metrics.MetricsConfig(), four_sys, m, state)
+    m = metrics.init(4).replace(last_progress=jnp.int32(3))
+    assert int(late_update(m).stall_t) == 10_000  # not frozen: a stall since step 3
+    m2 = late_update(m.replace(frozen=jnp.array(True)))
+    assert int(m2.stall_t) == NEVER and int(m2.last_progress) == 3 and bool(m2.frozen)
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="thresholds"):
+        metrics.MetricsConfig(stall_s=0.0)
+
+
+def test_policy_episodes_carry_the_record(single_sys):
+    """A tiny state-only policy, a few steps: rollout_metrics gives rollout's outcome plus the record."""
+    cfg = act.preset("tiny", use_images=False, state_dim=single_sys.cfg.state_dim)
+    params = act.init(jax.random.PRNGKey(0), cfg)
+    norm = {k: {"mean": jnp.zeros(d), "std": jnp.ones(d)} for k, d in
+            (("pose", 26), ("state", cfg.state_dim), ("action", 26))}
+    probe = rollout_metrics.Probe(spec=rollout.PolicySpec(act_cfg=cfg), mcfg=MCFG)
+    n = len(jax.devices())
+    keys = jax.random.split(jax.random.PRNGKey(1), n)
+    start = (jnp.tile(jnp.array([[[0.2, 0.0, 0.0126]]]), (n, 1, 1)), jnp.zeros((n, 1)))
+    out = rollout_metrics.policy_episodes(single_sys, probe, params, norm, keys, np.zeros(n, int),
+                                          np.zeros(n, int), np.full(n, 0.05), 4, starts=start)
+    assert out["class"].shape == (n,) and out["box"].shape == (n, 1)
+    assert not bool(out["success"].any()) and int(out["class"][0]) == CLASSES.index("timeout")
+    assert bool(out["ensemble_ok"].all())
