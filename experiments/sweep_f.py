@@ -35,12 +35,13 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return max(0.0, c - h), min(1.0, c + h)
 
 
-def sweep(policy: str, fs: list[int], episodes: int, task: str, condition: str, m: float, seed: int):
+def sweep(policy: str, fs: list[int], episodes: int, task: str, condition: str, m: float, seed: int,
+          grip_now: bool = False):
     """Run the whole sweep as one program; returns (per-episode dict of arrays, wall seconds, sys)."""
     params, act_cfg, norm = train.load_policy(policy)
     hw = act_cfg.image_hw if act_cfg.use_images else None
     sys = env.make(env.EnvConfig(task=task, image_hw=hw))
-    spec = rollout.PolicySpec(act_cfg=act_cfg)
+    spec = rollout.PolicySpec(act_cfg=act_cfg, grip_now=grip_now)
     n = len(fs) * episodes
     pad = -n % len(jax.devices())  # lanes that only fill the last device
     f_lane = np.concatenate([np.repeat(fs, episodes), np.full(pad, fs[0])])
@@ -118,6 +119,8 @@ def main():
     p.add_argument("--m", type=float, default=0.05, help="ensemble weight slope (paper: 0.05)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--videos", type=int, default=1, help="videos per f (0: none)")
+    p.add_argument("--grip-now", action="store_true",
+                   help="extension: grippers follow the f = 0 ensemble while the poses look f steps ahead")
     p.add_argument("--full", action="store_true", help="on a CPU, run the full default anyway")
     p.add_argument("--out", default="runs/sweep_f")
     args = p.parse_args()
@@ -127,7 +130,8 @@ def main():
     if small:
         print(f"CPU backend: running a small sweep ({len(args.f)} f x {episodes} episodes) instead of "
               f"{len(args.f)} x {args.episodes}; pass --full for the whole default.")
-    out, wall, sys = sweep(args.policy, args.f, episodes, args.task, args.condition, args.m, args.seed)
+    out, wall, sys = sweep(args.policy, args.f, episodes, args.task, args.condition, args.m, args.seed,
+                           args.grip_now)
     steps = len(args.f) * episodes * sys.cfg.max_steps
     print(f"{len(args.f) * episodes} episodes x {sys.cfg.max_steps} steps in {wall:.1f} s incl. compile "
           f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, ensemble, env, expert
+from ptejax import act, control, ensemble, env, expert
 from ptejax.control import ACTION_DIM
 
 
@@ -55,6 +55,7 @@ class PolicySpec:
 
     act_cfg: Any  # act.ACTConfig
     newest_first: bool = True
+    grip_now: bool = False  # extension: grippers follow the f = 0 ensemble, poses the f-step-ahead one
 
 
 def _history(prev: dict, cur: dict) -> dict:
@@ -74,6 +75,10 @@ def _policy_step(sys: env.Sys, spec: PolicySpec, params, norm, f, m, carry, _):
     cur = _policy_obs(state.obs, spec.act_cfg)
     chunk = act.infer(params, spec.act_cfg, norm, _history(prev, cur))  # (k, 26)
     ens, a, ok = ensemble.step(ens, chunk, f, m, newest_first=spec.newest_first)
+    if spec.grip_now:  # static switch: PTE speeds up the motion, not the grasp timing
+        a_now, _ = ensemble.action(ens, 0, m, newest_first=spec.newest_first)
+        grips = jnp.array([control.POSE_DIM - 1, ACTION_DIM - 1])
+        a = a.at[grips].set(a_now[grips])
     state = env.step(sys, state, a)
     return (state, ens, cur, ok_all & ok), state.done
 
