@@ -113,3 +113,18 @@ def test_random_actions_never_nan(single_sys):
         return jax.lax.scan(body, states, jax.random.split(keys[0], T))
     s, finite = run(jax.random.split(jax.random.PRNGKey(5), B))
     assert bool(finite.all()) and not bool(s.bad_action.any())
+
+
+def test_grasped_block_does_not_slip_during_carry(single_sys):
+    """Expert episode: while the block is lifted, its offset from the TCP stays put (no slip)."""
+    from ptejax import rollout
+    final, recs = rollout.expert_episodes(single_sys, jax.random.split(jax.random.PRNGKey(2), 1),
+                                          jnp.zeros(1, jnp.int32), 150)
+    block = np.asarray(recs["obs"]["state"][0, :, :3])  # (T, 3)
+    pose = np.asarray(recs["obs"]["pose"][0])
+    side = int(np.asarray(env.box_side(final.block_color[0, 0], final.swapped[0])))
+    tcp, grip = pose[:, 13 * side:13 * side + 3], pose[:, 13 * side + 12]
+    carried = (block[:, 2] > 0.06) & (grip > 0.3)
+    assert carried.sum() >= 20, "the expert never carried the block"
+    offset = block[carried] - tcp[carried]
+    assert np.abs(offset - np.median(offset, axis=0)).max() < 0.005  # < 5 mm of slip over the carry
