@@ -69,18 +69,21 @@ def _add_block(spec: mujoco.MjSpec, i: int, shape: BlockShape) -> None:
 
 def _add_pairs(spec: mujoco.MjSpec, n_blocks: int) -> None:
     """The only contacts in the scene: block vs table, walls, finger pads, other blocks."""
-    def pair(a, b, friction=1.0, condim=3):
-        # stiff, nearly hard contacts: the default solimp lets 4 N of finger force sink
-        # 6 mm into a 30 g block; this keeps penetration under 0.5 mm
+    def pair(a, b, friction=1.0, condim=3, stiff=False):
+        # finger pads: nearly hard contacts (the default solimp lets 4 N of finger force sink
+        # 6 mm into a 30 g block; this keeps it under 0.5 mm). Everywhere else the default
+        # impedance: stiff block-block/table contacts with 5 solver iterations blew up resting
+        # four-block scenes (blocks reaching 1-240 m/s in 3 of 8 episodes).
+        solimp = [0.99, 0.999, 0.001, 0.5, 2.0] if stiff else [0.9, 0.95, 0.001, 0.5, 2.0]
         spec.add_pair(geomname1=a, geomname2=b, condim=condim,
                       friction=[friction, friction, 0.005, 0.0001, 0.0001],
-                      solref=[0.01, 1.0], solimp=[0.99, 0.999, 0.001, 0.5, 2.0])
+                      solref=[0.01, 1.0], solimp=solimp)
     for i in range(n_blocks):
         pair(f"block{i}", "table", 0.8)
         for w in WALLS:
             pair(f"block{i}", w, 0.5)
         for f in FINGERS:
-            pair(f"block{i}", f, 1.8)
+            pair(f"block{i}", f, 1.8, stiff=True)
         for j in range(i + 1, n_blocks):
             pair(f"block{i}", f"block{j}", 0.6)
 
