@@ -1,9 +1,12 @@
 """Control steps per second of the state-only environment (10 physics substeps each), and contacts.
 
-    python experiments/bench_env.py --batches 1 64 1024 4096 --task single --steps 50
+    python experiments/bench_env.py --batches 1024 4096 64 1 --task single
 
-Each batch runs the scripted demonstrator (so grasps and contacts happen) in one jitted
-`lax.scan` of `--steps` control steps; compile time is excluded (one warm-up call).
+Each batch runs whole demonstrator episodes (so grasps and contacts happen) through
+`rollout.expert_episodes`, the same jitted program `eval_expert.py` and `collect_demos.py`
+run: with a persistent compilation cache (JAX_COMPILATION_CACHE_DIR), a batch of 4 x 256
+compiled here is reused by `eval_expert.py --episodes 256`. The first call (compile) is
+timed apart; each row prints as soon as it is measured.
 """
 from __future__ import annotations
 
@@ -15,58 +18,55 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import env, expert, io
+from ptejax import env, expert, io, rollout
 
 
-def make_runner(sys: env.Sys, steps: int):
-    """Jitted (states, plans) -> (states, active contacts per step) over `steps` control steps."""
-    def one(state, plan):
-        def body(s, _):
-            s = env.step(sys, s, expert.act(sys, plan, s))
-            return s, jnp.sum(s.data._impl.contact.dist < 0)
-        return jax.lax.scan(body, state, None, length=steps)
-    return jax.jit(jax.vmap(one))
-
-
-def bench(task: str, batch: int, steps: int, repeats: int) -> dict:
+def bench(sys: env.Sys, batch: int, steps: int, repeats: int) -> dict:
     """Time one batch size; returns a result row."""
-    sys = env.make(env.EnvConfig(task=task))
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
-    states = jax.vmap(lambda k: env.reset(sys, k, 0))(keys)
-    plans = jax.vmap(lambda s, k: expert.plan(sys, s, k))(states, keys)
-    run = make_runner(sys, steps)
+    conds = jnp.arange(batch) % len(env.CONDITIONS)
+    ecfg = expert.ExpertConfig.for_task(sys.cfg.task)
+    run = lambda: rollout.expert_episodes(sys, keys, conds, steps, ecfg)[0]
     t0 = time.perf_counter()
-    out, ncon = run(states, plans)
-    jax.block_until_ready(out.t)
+    out = jax.block_until_ready(run())
     compile_s = time.perf_counter() - t0
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out, ncon = run(states, plans)
-        jax.block_until_ready(out.t)
+        out = jax.block_until_ready(run())
         times.append(time.perf_counter() - t0)
     dt = float(np.median(times))
-    return {"task": task, "batch": batch, "steps": steps, "ctrl_steps_per_s": batch * steps / dt,
+    contact = out.data._impl.contact
+    return {"task": sys.cfg.task, "batch": batch, "steps": steps, "ctrl_steps_per_s": batch * steps / dt,
             "physics_steps_per_s": batch * steps * sys.cfg.substeps / dt, "median_s": dt,
-            "first_call_s": compile_s, "contact_slots": int(out.data._impl.contact.dist.shape[-1]),
-            "active_contacts_mean": float(np.mean(ncon)), "active_contacts_max": int(np.max(ncon)),
-            "device": jax.devices()[0].device_kind}
+            "first_call_s": compile_s, "contact_slots": int(contact.dist.shape[-1]),
+            "active_contacts_final_mean": float(np.mean(np.sum(np.asarray(contact.dist) < 0, -1))),
+            "success": float(np.mean(np.asarray(out.success))), "device": jax.devices()[0].device_kind}
+
+
+def row_text(r: dict) -> str:
+    """One printed row."""
+    return (f"{r['task']:7s} {r['batch']:6d} {r['ctrl_steps_per_s']:13.0f} {r['physics_steps_per_s']:11.0f} "
+            f"{r['first_call_s']:9.1f} {r['contact_slots']:6d} {r['active_contacts_final_mean']:6.1f}")
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batches", type=int, nargs="+", default=[1024, 4096, 64, 1])
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
-    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--steps", type=int, default=None, help="control steps (default: a whole episode)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()
-    rows = [bench(args.task, b, args.steps, args.repeats) for b in args.batches]
-    print(f"{'task':7s} {'batch':>6s} {'ctrl steps/s':>13s} {'physics/s':>11s} {'contacts (slots/mean/max)':>26s}")
-    for r in rows:
-        print(f"{r['task']:7s} {r['batch']:6d} {r['ctrl_steps_per_s']:13.0f} {r['physics_steps_per_s']:11.0f} "
-              f"{r['contact_slots']:>10d}/{r['active_contacts_mean']:.1f}/{r['active_contacts_max']}")
-    io.write_json(Path(args.out), {"config": vars(args), "rows": rows})
+    sys = env.make(env.EnvConfig(task=args.task))
+    steps = args.steps or sys.cfg.max_steps
+    print(f"{'task':7s} {'batch':>6s} {'ctrl steps/s':>13s} {'physics/s':>11s} {'compile s':>9s} "
+          f"{'slots':>6s} {'active':>6s}   ({jax.devices()[0].device_kind}, {steps} steps)", flush=True)
+    rows = []
+    for b in args.batches:
+        rows.append(bench(sys, b, steps, args.repeats))
+        print(row_text(rows[-1]), flush=True)
+        io.write_json(Path(args.out), {"config": vars(args) | {"steps": steps}, "rows": rows})
 
 
 if __name__ == "__main__":

@@ -1,21 +1,29 @@
 #!/usr/bin/env bash
-# Device job: GPU benchmarks (env, demonstrator, sweep, renderer, ensembler). On the H100 of 2026-12-13 the
-# first four stages ran past 40-130 s limits while compiling: these limits are now generous.
+# Device job (one GPU call, < 10 min): env, demonstrator, sweep, renderer, train-step and stress benchmarks,
+# most important first, under one deadline (a stage gets min(its limit, the time left)). A persistent
+# compilation cache lets eval_expert reuse the 4 x 256-episode program bench_env compiled.
+# Results: $OUT/log.txt and $OUT/results.tgz (one JSON per stage), packed after every stage.
 set -u
-export PYTHONUNBUFFERED=1 XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 OUT=${OUT:-runs/gpu_bench}; R=runs/gpu_bench; mkdir -p $R $OUT
-log() { echo "== $(date +%T) $*" | tee -a $R/log.txt; }
-run() { local t=$1; shift; log "$*"; timeout $t "$@" 2>&1 | grep -v -i 'warp\|it/s\]' | tee -a $R/log.txt; }
-pack() { cp $R/log.txt $OUT/ 2>/dev/null; tar czf $OUT/results.tgz $R 2>/dev/null; }
+T0=$(date +%s); DEADLINE=${DEADLINE:-580}
+log() { echo "== $(date +%T) +$(( $(date +%s) - T0 ))s $*" | tee -a $R/log.txt; }
+pack() { cp $R/log.txt $OUT/; tar czf $OUT/results.tgz $R 2>/dev/null; true; }
+run() {  # run LIMIT CMD...: at most LIMIT s and never past the deadline
+  local t=$1; shift; local left=$(( DEADLINE - ($(date +%s) - T0) ))
+  [ $left -lt 20 ] && { log "skipped (deadline): $*"; return; }
+  [ $t -gt $left ] && t=$left
+  log "[${t}s] $*"; timeout $t "$@" 2>&1 | grep -v -i 'warp\|it/s\]' | tee -a $R/log.txt; pack; }
 trap pack EXIT
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee $R/gpu.txt
-run 240 python experiments/bench_env.py --batches 1 64 1024 4096 --task single --steps 40 --out $R/bench_env_single.json
-pack
-run 180 python experiments/eval_expert.py --episodes 256 --tasks single --out $R/expert_single
-pack
-run 240 python experiments/bench_sweep.py --preset small --images --lanes 1000 --steps 300 --seq-steps 60 --out $R/bench_sweep_images.json
-pack
-run 120 python experiments/bench_render.py --batches 64 1024 4096 --layouts major --repeats 5 --out $R/bench_render.json
-pack
-run 60 python experiments/bench_ensemble.py --batches 1 1024 8192 --out $R/bench_ensemble.json
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $R/log.txt
+run 200 python experiments/bench_env.py --batches 1024 4096 --task single --out $R/bench_env_single.json
+run 60 python experiments/eval_expert.py --episodes 256 --tasks single --out $R/expert_single
+run 170 python experiments/eval_expert.py --episodes 256 --tasks four --out $R/expert_four
+run 150 python experiments/bench_sweep.py --preset small --images --lanes 1000 --steps 300 --seq-steps 60 \
+    --out $R/bench_sweep_images.json
+run 60 python experiments/bench_render.py --batches 64 1024 4096 --layouts major --repeats 5 --out $R/bench_render.json
+run 60 python experiments/bench_train.py --preset base --batch 256 --steps 30 --out $R/bench_train_base.json
+run 40 python experiments/bench_train.py --preset base --batch 256 --steps 30 --bf16 --out $R/bench_train_base_bf16.json
+run 60 python experiments/random_actions.py --task single --batch 4096 --steps 300 --out $R/random_single.json
+run 120 python experiments/bench_env.py --batches 64 1 --task single --out $R/bench_env_small.json
 log done

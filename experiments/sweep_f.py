@@ -35,36 +35,43 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return max(0.0, c - h), min(1.0, c + h)
 
 
+VARIANTS = ("pte", "grip_now")  # grip_now (extension): the grippers follow the f = 0 ensemble, the poses f ahead
+
+
 def sweep(policy: str, fs: list[int], episodes: int, task: str, condition: str, m: float, seed: int,
-          grip_now: bool = False):
-    """Run the whole sweep as one program; returns (per-episode dict of arrays, wall seconds, sys)."""
+          variants=("pte",)):
+    """Run the whole sweep (variant x f x episode lanes) as one program; returns (per-episode arrays, wall s, sys)."""
     params, act_cfg, norm = train.load_policy(policy)
     hw = act_cfg.image_hw if act_cfg.use_images else None
     sys = env.make(env.EnvConfig(task=task, image_hw=hw))
-    spec = rollout.PolicySpec(act_cfg=act_cfg, grip_now=grip_now)
-    n = len(fs) * episodes
+    spec = rollout.PolicySpec(act_cfg=act_cfg)
+    n = len(variants) * len(fs) * episodes
     pad = -n % len(jax.devices())  # lanes that only fill the last device
-    f_lane = np.concatenate([np.repeat(fs, episodes), np.full(pad, fs[0])])
-    ep = np.concatenate([np.tile(np.arange(episodes), len(fs)), np.arange(pad)])
+    var = np.concatenate([np.repeat([VARIANTS.index(v) for v in variants], len(fs) * episodes), np.zeros(pad, int)])
+    f_lane = np.concatenate([np.tile(np.repeat(fs, episodes), len(variants)), np.full(pad, fs[0])])
+    ep = np.concatenate([np.tile(np.arange(episodes), len(fs) * len(variants)), np.arange(pad)])
+    f_pair = np.stack([f_lane, np.where(var == VARIANTS.index("grip_now"), 0, f_lane)], axis=1)  # (B, 2)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.asarray(ep))
     conds = ep % 4 if condition == "all" else np.full(n + pad, env.CONDITIONS.index(condition))
     t0 = time.time()
-    out = rollout.policy_episodes(sys, spec, params, norm, keys, conds, f_lane,
+    out = rollout.policy_episodes(sys, spec, params, norm, keys, conds, f_pair,
                                   np.full(n + pad, m), sys.cfg.max_steps)
     out = jax.tree.map(lambda x: np.asarray(x)[:n], out)
+    out["f"], out["variant"] = f_lane[:n], var[:n]
     return out, time.time() - t0, sys
 
 
-def table(out: dict, fs: list[int]) -> list[dict]:
-    """Per-f summary: time of successful episodes, success rate with its 95 % interval, speed-up."""
+def table(out: dict, fs: list[int], variant: str = "pte") -> list[dict]:
+    """Per-f summary of one variant: time of successful episodes, success with its 95 % interval, speed-up."""
     rows = []
     for f in fs:
-        sel = out["f"] == f
+        sel = (out["f"] == f) & (out["variant"] == VARIANTS.index(variant))
         ok = out["success"][sel]
         t = out["success_time"][sel][ok]
         lo, hi = wilson(int(ok.sum()), int(sel.sum()))
         fails = {k: int((out["failure"][sel] == i).sum()) for i, k in enumerate(env.FAILURES) if i}
-        rows.append({"f": f, "episodes": int(sel.sum()), "time_mean_s": float(t.mean()) if len(t) else float("nan"),
+        rows.append({"variant": variant, "f": f, "episodes": int(sel.sum()),
+                     "time_mean_s": float(t.mean()) if len(t) else float("nan"),
                      "time_std_s": float(t.std()) if len(t) else float("nan"), "success": float(ok.mean()),
                      "success_lo": lo, "success_hi": hi, **{f"fail_{k}": v for k, v in fails.items()}})
     base = rows[0]["time_mean_s"]
@@ -85,23 +92,25 @@ def print_table(rows: list[dict]) -> None:
 
 
 def plot(rows: list[dict], path: Path) -> None:
-    """Elapsed time and success rate against f."""
+    """Elapsed time and success rate against f, one line per variant."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    f = [r["f"] for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.errorbar(f, [r["time_mean_s"] for r in rows], yerr=[r["time_std_s"] for r in rows], marker="o",
-                label="ptejax sim: time")
-    pf = [k for k in PAPER if k in f] or list(PAPER)
-    ax.plot(pf, [PAPER[k][0] for k in pf], "k--", marker="x", label="paper: time")
+    ax2 = ax.twinx()
+    for v in dict.fromkeys(r["variant"] for r in rows):
+        rs = [r for r in rows if r["variant"] == v]
+        f = [r["f"] for r in rs]
+        ax.errorbar(f, [r["time_mean_s"] for r in rs], yerr=[r["time_std_s"] for r in rs], marker="o",
+                    label=f"sim {v}: time")
+        ax2.plot(f, [100 * r["success"] for r in rs], ls=":", marker="s", label=f"sim {v}: success")
+    ax.plot(list(PAPER), [p[0] for p in PAPER.values()], "k--", marker="x", label="paper: time")
+    ax2.plot(list(PAPER), [p[1] for p in PAPER.values()], "k:", marker="+", label="paper: success")
     ax.set_xlabel("proleptic variable f (steps)")
     ax.set_ylabel("elapsed time of successful episodes (s)")
-    ax2 = ax.twinx()
-    ax2.plot(f, [100 * r["success"] for r in rows], color="tab:green", marker="s", label="ptejax sim: success")
     ax2.set_ylabel("success (%)")
     ax2.set_ylim(0, 105)
-    fig.legend(loc="upper right", fontsize=8)
+    fig.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.png")
@@ -119,34 +128,41 @@ def main():
     p.add_argument("--m", type=float, default=0.05, help="ensemble weight slope (paper: 0.05)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--videos", type=int, default=1, help="videos per f (0: none)")
-    p.add_argument("--grip-now", action="store_true",
-                   help="extension: grippers follow the f = 0 ensemble while the poses look f steps ahead")
+    p.add_argument("--variants", nargs="+", default=["pte"], choices=VARIANTS,
+                   help="pte (the paper) and/or grip_now (extension: grippers follow the f = 0 ensemble while "
+                        "the poses look f steps ahead); all variants run in the same program")
+    p.add_argument("--grip-now", action="store_true", help="shorthand for --variants grip_now")
     p.add_argument("--full", action="store_true", help="on a CPU, run the full default anyway")
     p.add_argument("--out", default="runs/sweep_f")
     args = p.parse_args()
+    if args.grip_now:
+        args.variants = ["grip_now"]
     on_cpu = jax.default_backend() == "cpu"
-    small = on_cpu and not args.full and args.episodes * len(args.f) > 16
+    small = on_cpu and not args.full and args.episodes * len(args.f) * len(args.variants) > 16
     episodes = 2 if small else args.episodes
     if small:
         print(f"CPU backend: running a small sweep ({len(args.f)} f x {episodes} episodes) instead of "
               f"{len(args.f)} x {args.episodes}; pass --full for the whole default.")
     out, wall, sys = sweep(args.policy, args.f, episodes, args.task, args.condition, args.m, args.seed,
-                           args.grip_now)
-    steps = len(args.f) * episodes * sys.cfg.max_steps
-    print(f"{len(args.f) * episodes} episodes x {sys.cfg.max_steps} steps in {wall:.1f} s incl. compile "
+                           args.variants)
+    lanes = len(args.variants) * len(args.f) * episodes
+    steps = lanes * sys.cfg.max_steps
+    print(f"{lanes} episodes x {sys.cfg.max_steps} steps in {wall:.1f} s incl. compile "
           f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")
     if small:
         full_s = wall * args.episodes / episodes
         print(f"estimate for the full default on this machine: ~{full_s / 60:.0f} min (compile included once)")
-    rows = table(out, args.f)
-    print_table(rows)
+    rows = [r for v in args.variants for r in table(out, args.f, v)]
+    for v in args.variants:
+        print(f"variant {v}:")
+        print_table([r for r in rows if r["variant"] == v])
     outdir = Path(args.out)
     config = {**vars(args), "episodes_run": episodes, "device": jax.devices()[0].device_kind,
               "n_devices": len(jax.devices()), "wall_s": wall, "closed_loop_steps": steps,
               "max_steps": sys.cfg.max_steps, "ctrl_hz": sys.cfg.ctrl_hz}
     io.write_json(outdir / "results.json", {"config": config, "table": rows, "paper": PAPER})
     io.write_csv(outdir / "table.csv", rows)
-    io.write_csv(outdir / "episodes.csv", [{"f": int(out["f"][i]), "condition": int(out["condition"][i]),
+    io.write_csv(outdir / "episodes.csv", [{"variant": VARIANTS[int(out["variant"][i])], "f": int(out["f"][i]), "condition": int(out["condition"][i]),
                                             "success": bool(out["success"][i]),
                                             "time_s": float(out["success_time"][i]),
                                             "failure": env.FAILURES[int(out["failure"][i])]}

@@ -46,6 +46,8 @@ def parse(argv=None):
     p.add_argument("--eval-every", type=int, default=0, help="steps between eval_fn calls (0: off)")
     p.add_argument("--stop-at", type=int, default=None, help="stop early (simulates preemption)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--max-seconds", type=float, default=None,
+                   help="wall-time budget: stop with a checkpoint once past it (--resume continues)")
     return p.parse_args(argv)
 
 
@@ -90,7 +92,8 @@ def main(argv=None, eval_fn=None):
     print(f"data: {ds.lengths.size} episodes, {ds.lengths.sum()} steps; "
           f"{len(jax.local_devices())} device(s): {jax.local_devices()[0].device_kind}")
     return train.fit(ds, cfg, ocfg, tcfg, args.out, resume=args.resume, stop_at=args.stop_at,
-                     eval_fn=eval_fn, progress=not args.no_progress)
+                     eval_fn=eval_fn, progress=not args.no_progress,
+                     max_seconds=args.max_seconds)
 
 
 if __name__ == "__main__":

@@ -104,3 +104,14 @@ def ctrl_vector(q_ref: jax.Array, finger_ref: jax.Array) -> jax.Array:
     """Actuator order of the XML: r joints (6), r fingers (2), l joints (6), l fingers (2)."""
     f = jnp.repeat(finger_ref[:, None], 2, axis=1)  # (2, 2)
     return jnp.concatenate([q_ref, f], axis=1).reshape(16)
+
+
+WORKSPACE = ((-0.6, -0.4, 0.0), (0.6, 0.3, 0.4))  # (low, high) corners of the box random targets are drawn from (m)
+
+
+def random_action(key: jax.Array) -> jax.Array:
+    """A random in-range action (26,): positions in WORKSPACE, uniform-ish rotations, grips in [0, 1]."""
+    kp, kr, kg = jax.random.split(key, 3)
+    pos = jax.random.uniform(kp, (2, 3), minval=jnp.array(WORKSPACE[0]), maxval=jnp.array(WORKSPACE[1]))
+    rot = jax.vmap(project_so3)(jax.random.normal(kr, (2, 3, 3)))
+    return join_pose(pos, rot, jax.random.uniform(kg, (2,)))

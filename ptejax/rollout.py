@@ -69,16 +69,26 @@ def _policy_obs(obs: dict, act_cfg) -> dict:
     return {k: obs[k] for k in keys}
 
 
+def ensembled_action(spec: PolicySpec, ens, chunk, f, m):
+    """Push a chunk (k, 26) and take this step's action: (ens, action (26,), ok).
+
+    f is the proleptic offset, () int; or (2,) ints [f for the poses, f for the grippers] (the
+    grip-timing extension: [f, 0] moves the arms f steps ahead but grasps on the present's ensemble).
+    """
+    f_pose, f_grip = jnp.broadcast_to(jnp.asarray(f), (2,))
+    f_grip = 0 if spec.grip_now else f_grip  # static switch: the whole batch grasps on the present
+    ens, a, ok = ensemble.step(ens, chunk, f_pose, m, newest_first=spec.newest_first)
+    a_grip, _ = ensemble.action(ens, f_grip, m, newest_first=spec.newest_first)
+    grips = jnp.array([control.POSE_DIM - 1, ACTION_DIM - 1])
+    return ens, a.at[grips].set(a_grip[grips]), ok
+
+
 def _policy_step(sys: env.Sys, spec: PolicySpec, params, norm, f, m, carry, _):
-    """render/observe -> ACT (z = 0) -> PTE ensembler -> physics, for one env."""
+    """render/observe -> ACT (z = 0) -> PTE ensembler -> physics, for one env (f: see ensembled_action)."""
     state, ens, prev, ok_all = carry
     cur = _policy_obs(state.obs, spec.act_cfg)
     chunk = act.infer(params, spec.act_cfg, norm, _history(prev, cur))  # (k, 26)
-    ens, a, ok = ensemble.step(ens, chunk, f, m, newest_first=spec.newest_first)
-    if spec.grip_now:  # static switch: PTE speeds up the motion, not the grasp timing
-        a_now, _ = ensemble.action(ens, 0, m, newest_first=spec.newest_first)
-        grips = jnp.array([control.POSE_DIM - 1, ACTION_DIM - 1])
-        a = a.at[grips].set(a_now[grips])
+    ens, a, ok = ensembled_action(spec, ens, chunk, f, m)
     state = env.step(sys, state, a)
     return (state, ens, cur, ok_all & ok), state.done
 
@@ -119,7 +129,8 @@ def _policy_episodes(sys, spec, params, norm, keys, conditions, fs, ms, steps):
 def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditions, fs, ms, steps: int):
     """A flat batch of (f, episode) closed-loop rollouts as ONE program, sharded over local devices.
 
-    keys (B, 2), conditions (B,), fs (B,) ints in [0, k), ms (B,) floats; B a multiple of the device count.
+    keys (B, 2), conditions (B,), fs (B,) ints in [0, k) (or (B, 2): pose and gripper offsets, see
+    _policy_step), ms (B,) floats; B a multiple of the device count.
     """
     fs = np.asarray(fs)
     if fs.min() < 0 or fs.max() >= spec.act_cfg.chunk:

@@ -251,7 +251,7 @@ def start_state(out, cfg, ocfg, tcfg, ds, key, resume, log) -> TrainState:
 
 
 def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=None, mesh=None,
-        progress=True, log=print) -> TrainState:
+        progress=True, log=print, max_seconds=None) -> TrainState:
     """Train on `ds`, writing out_dir/{config.json, loss.csv, loss.png, ckpt/}.
 
     Args:
@@ -260,6 +260,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
       eval_fn: called as eval_fn(params, cfg, norm, step) -> {name: float} every tcfg.eval_every
         steps (0: never); results go to out_dir/eval.csv.
       mesh: a 1-D "data" mesh (default: all local devices).
+      max_seconds: stop (with a checkpoint) at the first log step past this wall time; --resume goes on.
     """
     from tqdm import tqdm
 
@@ -285,6 +286,10 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
             loss_log.write(rows)
             bar.set_postfix(loss=f"{rows[-1]['loss']:.4f}")
             pending = []
+            if max_seconds and time.time() - t0 > max_seconds and done < end:
+                log(f"time budget of {max_seconds:.0f} s reached at step {done}; checkpointing")
+                save_state(out, state, cfg, ocfg, tcfg, ds)
+                break
         if eval_fn is not None and tcfg.eval_every and done % tcfg.eval_every == 0:
             log_eval(out / "eval.csv", done, eval_fn(state.params, cfg, ds.norm, done))
         if done % tcfg.ckpt_every == 0 or done == end:

@@ -97,17 +97,11 @@ def test_random_actions_never_nan(single_sys):
     """Random in-range poses (random rotations and grips) for a small batch: no NaN anywhere."""
     B, T = 4, 30
 
-    def rand_action(key):
-        kp, kr, kg = jax.random.split(key, 3)
-        pos = jax.random.uniform(kp, (2, 3), minval=jnp.array([-0.6, -0.4, 0.0]), maxval=jnp.array([0.6, 0.3, 0.4]))
-        rot = jax.vmap(control.project_so3)(jax.random.normal(kr, (2, 3, 3)))
-        return control.join_pose(pos, rot, jax.random.uniform(kg, (2,)))
-
     @jax.jit
     def run(keys):
         states = jax.vmap(lambda k: env.reset(single_sys, k, 0))(keys)
         def body(s, k):
-            a = jax.vmap(rand_action)(jax.random.split(k, B))
+            a = jax.vmap(control.random_action)(jax.random.split(k, B))
             s = jax.vmap(lambda s, a: env.step(single_sys, s, a))(s, a)
             return s, jnp.isfinite(s.data.qpos).all()
         return jax.lax.scan(body, states, jax.random.split(keys[0], T))

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import act, env, rollout
+from ptejax import act, ensemble, env, rollout
 
 STEPS = 6
 SCRIPT = textwrap.dedent("""
@@ -74,3 +74,19 @@ def test_same_seed_same_result_and_f_checked(single_sys, tiny):
     with pytest.raises(ValueError, match=r"f values \[0, 25\]: allowed \[0, 25\)"):
         rollout.policy_episodes(single_sys, spec, params, norm, keys, np.zeros(4, int), np.array([0, 0, 25, 25]),
                                 np.full(4, 0.05), STEPS)
+
+
+def test_grip_offset_takes_grippers_from_its_own_f(tiny):
+    """f = [10, 0]: the poses are the f = 10 ensemble, the two grip channels the f = 0 one."""
+    cfg = tiny[0]
+    spec = rollout.PolicySpec(act_cfg=cfg)
+    chunks = jax.random.uniform(jax.random.PRNGKey(3), (6, cfg.chunk, 26))
+    ens_a = ens_b = ens_c = ensemble.init(cfg.chunk, 26)
+    for c in chunks:
+        ens_a, a, _ = rollout.ensembled_action(spec, ens_a, c, jnp.array([10, 0]), 0.05)
+        ens_b, pose_ref, _ = rollout.ensembled_action(spec, ens_b, c, 10, 0.05)
+        ens_c, grip_ref, _ = rollout.ensembled_action(spec, ens_c, c, 0, 0.05)
+    grips = [12, 25]
+    np.testing.assert_allclose(np.delete(np.asarray(a), grips), np.delete(np.asarray(pose_ref), grips))
+    np.testing.assert_allclose(np.asarray(a)[grips], np.asarray(grip_ref)[grips])
+    assert not np.allclose(np.asarray(pose_ref)[grips], np.asarray(grip_ref)[grips])
