@@ -4,18 +4,8 @@
 # compilation cache lets eval_expert reuse the 4 x 256-episode program bench_env compiled.
 # Results: $OUT/log.txt and $OUT/results.tgz (one JSON per stage), packed after every stage.
 set -u
-export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
-OUT=${OUT:-runs/gpu_bench}; R=runs/gpu_bench; mkdir -p $R $OUT
-T0=$(date +%s); DEADLINE=${DEADLINE:-580}
-log() { echo "== $(date +%T) +$(( $(date +%s) - T0 ))s $*" | tee -a $R/log.txt; }
-pack() { cp $R/log.txt $OUT/; tar czf $OUT/results.tgz $R 2>/dev/null; true; }
-run() {  # run LIMIT CMD...: at most LIMIT s and never past the deadline
-  local t=$1; shift; local left=$(( DEADLINE - ($(date +%s) - T0) ))
-  [ $left -lt 20 ] && { log "skipped (deadline): $*"; return; }
-  [ $t -gt $left ] && t=$left
-  log "[${t}s] $*"; timeout $t "$@" 2>&1 | grep -v -i 'warp\|it/s\]' | tee -a $R/log.txt; pack; }
-trap pack EXIT
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $R/log.txt
+OUT=${OUT:-runs/gpu_bench}; R=runs/gpu_bench
+source experiments/gpu_lib.sh
 run 200 python experiments/bench_env.py --batches 1024 4096 --task single --out $R/bench_env_single.json
 run 60 python experiments/eval_expert.py --episodes 256 --tasks single --out $R/expert_single
 run 170 python experiments/eval_expert.py --episodes 256 --tasks four --out $R/expert_four

@@ -1,0 +1,15 @@
+# Shared helpers of the device jobs (source it): log, pack and a deadline-bounded run.
+# Needs R (a results folder) and OUT (what comes back); PACK_EXTRA may name a function run after each pack.
+export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jax_cache}
+mkdir -p $R $OUT
+T0=$(date +%s); DEADLINE=${DEADLINE:-580}
+log() { echo "== $(date +%T) +$(( $(date +%s) - T0 ))s $*" | tee -a $R/log.txt; }
+pack() { cp $R/log.txt $OUT/; tar czf $OUT/results.tgz --exclude='*.npz' --exclude='demos*' $R 2>/dev/null
+         [ -n "${PACK_EXTRA:-}" ] && $PACK_EXTRA; true; }
+run() {  # run LIMIT CMD...: at most LIMIT s and never past the deadline; packs afterwards
+  local t=$1; shift; local left=$(( DEADLINE - ($(date +%s) - T0) ))
+  [ $left -lt 20 ] && { log "skipped (deadline): $*"; return; }
+  [ $t -gt $left ] && t=$left
+  log "[${t}s] $*"; timeout $t "$@" 2>&1 | grep -v -i 'warp\|it/s\]' | tee -a $R/log.txt; pack; }
+trap pack EXIT
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $R/log.txt
