@@ -2,8 +2,13 @@
 import os
 from pathlib import Path
 
-import jax
 import pytest
+
+# The suite's batches are small (<= 16 envs), below where XLA's CPU runtime deadlocked with two threads
+# (ptejax/__init__.py), so the tests keep every CPU; set before ptejax is first imported.
+os.environ.setdefault("PTEJAX_CPU_THREADS", "all")
+
+import jax  # noqa: E402
 
 _CACHE = Path(__file__).resolve().parent.parent / ".jax_cache"
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
