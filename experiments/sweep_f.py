@@ -96,7 +96,7 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(6, 4.6))
     ax2 = ax.twinx()
     for v in dict.fromkeys(r["variant"] for r in rows):
         rs = [r for r in rows if r["variant"] == v]
@@ -110,8 +110,8 @@ def plot(rows: list[dict], path: Path) -> None:
     ax.set_ylabel("elapsed time of successful episodes (s)")
     ax2.set_ylabel("success (%)")
     ax2.set_ylim(0, 105)
-    fig.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
+    fig.legend(loc="lower center", ncol=3, fontsize=7)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=120)
@@ -151,7 +151,7 @@ def main():
           f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")
     if small:
         full_s = wall * args.episodes / episodes
-        print(f"estimate for the full default on this machine: ~{full_s / 60:.0f} min (compile included once)")
+        print(f"the full default on this machine: at most ~{full_s / 60:.0f} min (an upper bound: it scales this run's time, compile included)")
     rows = [r for v in args.variants for r in table(out, args.f, v)]
     for v in args.variants:
         print(f"variant {v}:")
