@@ -11,6 +11,7 @@ resolution and stored as uint8 (see README: "Data" for the size trade-off).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import jax
@@ -48,6 +49,8 @@ def main():
     p.add_argument("--batch", type=int, default=256, help="episodes per jitted rollout (and per shard)")
     p.add_argument("--image-size", default="64x48", help="per-eye W x H of the stored images")
     p.add_argument("--state-only", action="store_true", help="store no images")
+    p.add_argument("--grasp-pause", type=float, default=0.0,
+                   help="extra s the demonstrator waits at the grasp point before closing (grasp-timing study)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
     args = p.parse_args()
@@ -56,7 +59,8 @@ def main():
                          "(four conditions in equal shares)")
     hw = None if args.state_only else parse_hw(args.image_size)
     cfg = env.EnvConfig(task=args.task, image_hw=hw)
-    sys, ecfg = env.make(cfg), expert.ExpertConfig.for_task(args.task)
+    ecfg = dataclasses.replace(expert.ExpertConfig.for_task(args.task), grasp_pause=args.grasp_pause)
+    sys = env.make(cfg)
     writer = data.DatasetWriter(args.out, {"collector": vars(args), "env": repr(cfg), "expert": repr(ecfg),
                                            "ctrl_hz": cfg.ctrl_hz, "chunk_hint": 25,
                                            "state_dim": cfg.state_dim, "image_hw": hw,

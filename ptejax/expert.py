@@ -44,6 +44,7 @@ class ExpertConfig:
     yaw_speed: float = 0.9  # rad/s
     grip_time: float = 0.45  # s to close or open the gripper
     dwell: float = 0.12  # s pause at each waypoint
+    grasp_pause: float = 0.0  # extra s at the grasp point before the fingers close (grasp-timing studies)
     speed_jitter: float = 0.15  # per-episode speed factor in [1 - j, 1 + j]
     pos_noise: float = 0.003  # m, per-waypoint noise on goals (not on grasp points)
 
@@ -80,16 +81,16 @@ def _goal(xy, z, yaw, grip) -> jax.Array:
     return jnp.array([xy[0], xy[1], z, yaw, grip])
 
 
-def _seg(arm, goal, dwell: float, en, slow: bool = False) -> tuple:
-    """A segment of one arm (arm may be traced): (goals (2, GOAL), active (2,), dwell, enabled, slow)."""
-    return jnp.stack([goal, goal]), jnp.stack([arm == 0, arm == 1]), dwell, en, slow
+def _seg(arm, goal, dwell: float, en, slow: bool = False, pause: bool = False) -> tuple:
+    """A segment of one arm (arm may be traced): (goals (2, GOAL), active (2,), dwell, enabled, slow, pause)."""
+    return jnp.stack([goal, goal]), jnp.stack([arm == 0, arm == 1]), dwell, en, slow, pause
 
 
 def _pick(arm, xy, yaw, en) -> list:
     """Segments that pick a block resting at xy with grasp yaw, and lift it to the carry height."""
     return [_seg(arm, _goal(xy, Z_ABOVE, yaw, 0.0), 1.0, en),
             _seg(arm, _goal(xy, Z_NEAR, yaw, 0.0), 0.0, en),
-            _seg(arm, _goal(xy, Z_GRASP, yaw, 0.0), 1.0, en, slow=True),
+            _seg(arm, _goal(xy, Z_GRASP, yaw, 0.0), 1.0, en, slow=True, pause=True),
             _seg(arm, _goal(xy, Z_GRASP, yaw, 1.0), 1.5, en),
             _seg(arm, _goal(xy, Z_NEAR, yaw, 1.0), 0.0, en, slow=True),
             _seg(arm, _goal(xy, Z_CARRY, yaw, 1.0), 0.5, en)]
@@ -109,7 +110,7 @@ def _swap(sys: env.Sys, a, hxy, en) -> tuple:
     home = jnp.where(a == 0, _home_goal(sys, 0), _home_goal(sys, 1))
     above = _goal(hxy, Z_ABOVE, 0.0, 0.0)
     goals = jnp.where(a == 0, jnp.stack([home, above]), jnp.stack([above, home]))
-    return goals, jnp.ones(2, bool), 1.0, en, False
+    return goals, jnp.ones(2, bool), 1.0, en, False, False
 
 
 def box_spots(color: jax.Array, swapped: jax.Array) -> jax.Array:
@@ -145,15 +146,16 @@ def _segment_time(ecfg: ExpertConfig, speed: jax.Array, prev: jax.Array, goal: j
 
 
 def _segment_table(sys: env.Sys, state: env.State) -> tuple:
-    """Every block's segments in block order, then both arms home: (goals, active, dwell, enabled, slow)."""
+    """Every block's segments in block order, then both arms home: (goals, active, dwell, enabled, slow, pause)."""
     pos, yaw = env.block_poses(sys, state.data)
     spots = box_spots(state.block_color, state.swapped)  # (N, 2)
     segs = [s for i in range(sys.cfg.n_blocks)
             for s in _block_segments(sys, pos[i, :2], yaw[i], state.block_color[i], state.swapped, spots[i])]
     home = jnp.stack([_home_goal(sys, 0), _home_goal(sys, 1)])
-    segs.append((home, jnp.ones(2, bool), 1.0, jnp.array(True), False))
-    goals, active, dwell, enabled, slow = zip(*segs)
-    return (jnp.stack(goals), jnp.stack(active), jnp.array(dwell), jnp.stack(enabled), jnp.array(slow))
+    segs.append((home, jnp.ones(2, bool), 1.0, jnp.array(True), False, False))
+    goals, active, dwell, enabled, slow, pause = zip(*segs)
+    return (jnp.stack(goals), jnp.stack(active), jnp.array(dwell), jnp.stack(enabled), jnp.array(slow),
+            jnp.array(pause))
 
 
 def plan(sys: env.Sys, state: env.State, key: jax.Array, ecfg: ExpertConfig = ExpertConfig()) -> Plan:
@@ -162,19 +164,20 @@ def plan(sys: env.Sys, state: env.State, key: jax.Array, ecfg: ExpertConfig = Ex
         raise ValueError("expert.plan needs a PRNG key (speed and waypoint noise)")
     ks, kn = jax.random.split(key)
     factor = jax.random.uniform(ks, minval=1 - ecfg.speed_jitter, maxval=1 + ecfg.speed_jitter)
-    goals, active, dwell, enabled, slow = _segment_table(sys, state)  # goals (S, 2, GOAL)
+    goals, active, dwell, enabled, slow, pause = _segment_table(sys, state)  # goals (S, 2, GOAL)
     noise = ecfg.pos_noise * jax.random.normal(kn, goals.shape[:2] + (2,)) * (goals[..., 2:3] > 0.05)
     goals = goals.at[..., :2].add(noise)
     speed = factor * jnp.where(slow, ecfg.slow_speed, ecfg.speed)  # (S,)
+    wait = dwell * ecfg.dwell + pause * ecfg.grasp_pause  # (S,) s after each segment's move
     home = jnp.stack([_home_goal(sys, 0), _home_goal(sys, 1)])  # (2, GOAL)
 
     def body(prev, seg):
-        g, act, dw, en, v = seg
+        g, act, w, en, v = seg
         goal = jnp.where(en & act[:, None], g, prev)  # (2, GOAL): an idle arm holds its last goal
-        dur = jnp.max(jax.vmap(lambda p, q: _segment_time(ecfg, v, p, q))(prev, goal)) + dw * ecfg.dwell
+        dur = jnp.max(jax.vmap(lambda p, q: _segment_time(ecfg, v, p, q))(prev, goal)) + w
         return goal, (goal, jnp.where(en, dur, 0.0))
 
-    _, (rows, durs) = jax.lax.scan(body, home, (goals, active, dwell, enabled, speed))
+    _, (rows, durs) = jax.lax.scan(body, home, (goals, active, wait, enabled, speed))
     return Plan(t_end=jnp.cumsum(durs), goals=jnp.concatenate([home[None], rows]))
 
 
