@@ -14,7 +14,6 @@ four_block.png and one video per f of --video-f. On a CPU, without --full, it ru
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
@@ -32,16 +31,6 @@ PAPER = {"f0": {"episodes": 60, "success": 0.65, "colour_error": 0.12, "covariat
                 "dropped_while_grasping": 0.05},
          "teleoperator_s": 34.0, "act_f0_s": 41.0, "act_f0_s_one_run": 37.0, "pte_f": 19, "pte_s": [12.0, 13.0]}
 FAILS = metrics.CLASSES[1:]
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate k / n."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    c = (p + z * z / (2 * n)) / (1 + z * z / n)
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, c - h), min(1.0, c + h)
 
 
 def episode_keys(seed: int, episodes) -> jax.Array:
@@ -92,7 +81,7 @@ def summarise(out: dict, sel: np.ndarray) -> dict:
     """Success (95 % CI), time of successful episodes and the failure breakdown of the selected episodes."""
     n, ok = int(sel.sum()), out["success"][sel]
     t = out["success_time"][sel][ok]
-    lo, hi = wilson(int(ok.sum()), n)
+    lo, hi = io.wilson(int(ok.sum()), n)
     counts = metrics.counts(out["class"][sel])
     return {"episodes": n, "success": float(ok.mean()) if n else float("nan"), "success_lo": lo, "success_hi": hi,
             "time_mean_s": float(t.mean()) if len(t) else float("nan"),
@@ -156,10 +145,7 @@ def plot(rows: list[dict], demo: dict | None, path: Path) -> None:
     bx.set_ylabel("time to sort four blocks (s)")
     bx.legend(fontsize=7)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    tmp.replace(path)
+    io.save_figure(fig, path)
 
 
 def episode_rows(out: dict, dt: float) -> list[dict]:

@@ -11,7 +11,6 @@ On a CPU, without --full, it runs a small version and says how long the default 
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from pathlib import Path
 
@@ -23,16 +22,6 @@ from ptejax import env, io, rollout, train
 
 DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy"
 PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20: (2.418, 75)}
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate k / n."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    c = (p + z * z / (2 * n)) / (1 + z * z / n)
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, c - h), min(1.0, c + h)
 
 
 VARIANTS = ("pte", "grip_now")  # grip_now (extension): the grippers follow the f = 0 ensemble, the poses f ahead
@@ -68,7 +57,7 @@ def table(out: dict, fs: list[int], variant: str = "pte") -> list[dict]:
         sel = (out["f"] == f) & (out["variant"] == VARIANTS.index(variant))
         ok = out["success"][sel]
         t = out["success_time"][sel][ok]
-        lo, hi = wilson(int(ok.sum()), int(sel.sum()))
+        lo, hi = io.wilson(int(ok.sum()), int(sel.sum()))
         fails = {k: int((out["failure"][sel] == i).sum()) for i, k in enumerate(env.FAILURES) if i}
         rows.append({"variant": variant, "f": f, "episodes": int(sel.sum()),
                      "time_mean_s": float(t.mean()) if len(t) else float("nan"),
@@ -112,10 +101,7 @@ def plot(rows: list[dict], path: Path) -> None:
     ax2.set_ylim(0, 105)
     fig.tight_layout(rect=(0, 0.16, 1, 1))
     fig.legend(loc="lower center", ncol=3, fontsize=7)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    tmp.replace(path)
+    io.save_figure(fig, path)
 
 
 def main():

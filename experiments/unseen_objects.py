@@ -148,10 +148,7 @@ def plot(rows: list[dict], path: Path) -> None:
     ax.tick_params(axis="x", labelsize=7)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    tmp.replace(path)
+    io.save_figure(fig, path)
 
 
 def object_video(name: str, policy, cfg: env.EnvConfig, args, out: Path) -> None:

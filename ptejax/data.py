@@ -36,7 +36,6 @@ repeat the last action and are flagged in `is_pad`), all normalised; images stay
 import dataclasses
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import jax

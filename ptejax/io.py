@@ -1,8 +1,9 @@
-"""Atomic writes of results: JSON and CSV (temp file in the same folder, then rename)."""
+"""Atomic writes of results (JSON, CSV, figures: temp file in the same folder, then rename) and their statistics."""
 from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -37,6 +38,23 @@ def write_csv(path, rows: list[dict]) -> Path:
         w.writeheader()
         w.writerows(rows)
     return atomic_write(path, write)
+
+
+def save_figure(fig, path, dpi: int = 120) -> Path:
+    """Save a matplotlib figure atomically (the format follows path's suffix)."""
+    path = Path(path)
+    return atomic_write(path, lambda f: fig.savefig(f, dpi=dpi, format=path.suffix.lstrip(".") or "png"),
+                        binary=True)
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, c - h), min(1.0, c + h)
 
 
 def _default(x):

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ptejax import act, checkpoint, data, optim
+from ptejax import act, checkpoint, data, io, optim
 
 CKPT = "ckpt/ckpt.npz"
 LOG_FIELDS = ("step", "loss", "l1", "kl", "grad_norm", "lr", "elapsed_s")
@@ -231,7 +231,7 @@ def plot_losses(csv_path, png_path):
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(png_path, dpi=120)
+    io.save_figure(fig, png_path)
     plt.close(fig)
 
 

@@ -1,7 +1,6 @@
 """ptejax.video on CPU: frame layout, and short expert and policy videos written, readable and atomic."""
 import cv2
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
