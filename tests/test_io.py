@@ -1,0 +1,42 @@
+"""Result writers: atomic files and the Wilson interval."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ptejax import io
+
+
+def test_wilson_matches_its_defining_inequality():
+    # the interval is every p whose score |k/n - p| / sqrt(p (1 - p) / n) is at most z
+    for k, n in [(0, 10), (3, 10), (93, 100), (100, 100), (14, 100)]:
+        lo, hi = io.wilson(k, n)
+        p = np.linspace(1e-6, 1 - 1e-6, 200_001)
+        inside = p[np.abs(k / n - p) <= 1.96 * np.sqrt(p * (1 - p) / n)]
+        assert lo == pytest.approx(max(inside.min(), 0.0), abs=1e-4)
+        assert hi == pytest.approx(min(inside.max(), 1.0), abs=1e-4)
+    assert io.wilson(0, 0) == (0.0, 1.0)
+
+
+def test_failed_write_leaves_the_old_file(tmp_path):
+    path = io.write_json(tmp_path / "r.json", {"a": np.float32(1.5), "b": np.arange(2)})
+    assert json.loads(path.read_text()) == {"a": 1.5, "b": [0, 1]}
+
+    def broken(f):
+        f.write("{half")
+        raise RuntimeError("interrupted")
+    with pytest.raises(RuntimeError):
+        io.atomic_write(path, broken)
+    assert json.loads(path.read_text())["a"] == 1.5  # the old file is intact
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"]  # no temp file left behind
+
+
+def test_save_figure_writes_a_png(tmp_path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, math.pi])
+    path = io.save_figure(fig, tmp_path / "plots" / "p.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
