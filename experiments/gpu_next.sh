@@ -6,7 +6,7 @@
 set -u
 OUT=${OUT:-runs/gpu_next}; R=runs/gpu_next
 source experiments/gpu_lib.sh
-run 180 python experiments/bench_train.py --preset base --batch 256 --steps 20 --bf16 --out $R/bench_train_base_bf16.json
-run 270 python experiments/eval_expert.py --episodes 256 --tasks four --out $R/expert_four
-run 120 python experiments/bench_env.py --batches 4096 --task single --repeats 1 --out $R/bench_env_single.json
+run 170 python experiments/bench_train.py --preset base --batch 256 --steps 20 --bf16 --out $R/bench_train_base_bf16.json
+run 250 python experiments/eval_expert.py --episodes 256 --tasks four --out $R/expert_four
+run 150 python experiments/bench_env.py --batches 4096 1024 64 1 --task single --repeats 1 --out $R/bench_env_single.json
 log done
