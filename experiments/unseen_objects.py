@@ -226,16 +226,15 @@ def main():
     check_policy(args.policy, policy[1])
     sizes(args)
     cfg = env.EnvConfig(task="single", image_hw=tuple(policy[1].image_hw), max_seconds=args.seconds)
-    results, walls = {}, {}
+    results, walls, outdir = {}, {}, Path(args.out)
     for name in args.objects:
         t0 = time.time()
         results[name] = run_object(name, policy, cfg, args, metrics.MetricsConfig())
         walls[name] = time.time() - t0
         print(f"{name}: {len(args.f) * args.episodes_run} episodes in {walls[name]:.0f} s incl. compile", flush=True)
-    rows = table(results, args.f)
+        rows = table(results, args.f)
+        write(outdir, args, results, rows, walls)  # after each object: a cut-short run keeps what it did
     print_table(rows)
-    outdir = Path(args.out)
-    write(outdir, args, results, rows, walls)
     for name in args.objects[:args.videos]:
         object_video(name, policy, cfg, args, outdir / f"{name}.mp4")
     print(f"wrote {outdir}/results.json, table.csv, episodes.csv, unseen_objects.png"

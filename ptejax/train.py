@@ -165,15 +165,20 @@ def load_policy(path) -> tuple:
     except (KeyError, TypeError, ValueError) as e:
         raise checkpoint.CheckpointError(f"{file}: bad config/norm metadata ({e})") from None
     like = jax.eval_shape(lambda: act.init(jax.random.PRNGKey(0), cfg))
+    if meta.get("params_dtype") == "float16":  # a half-size export: upcast to the model's dtype
+        flat = {k: v.astype(np.float32) if v.dtype == np.float16 else v for k, v in flat.items()}
     tree = checkpoint.build(flat, {"params": like}, file, strict=False)
     return jax.tree.map(jnp.asarray, tree["params"]), cfg, jax.tree.map(jnp.asarray, norm)
 
 
-def export_policy(src, dst):
-    """Write a params-only copy of a checkpoint (no optimiser state) for shipping."""
+def export_policy(src, dst, half: bool = False):
+    """Write a params-only copy of a checkpoint (no optimiser state); half=True stores float16."""
     flat, meta = checkpoint.read(resolve_ckpt(src))
     params = {k: v for k, v in flat.items() if k.startswith("params/")}
+    if half:
+        params = {k: v.astype(np.float16) if v.dtype == np.float32 else v for k, v in params.items()}
     meta = {k: v for k, v in meta.items() if k not in ("format", "version", "signature")}
+    meta["params_dtype"] = "float16" if half else "float32"
     checkpoint.save(dst, {"params": unflatten_paths(params)["params"]}, meta)
 
 

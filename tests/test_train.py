@@ -113,6 +113,12 @@ def test_load_policy_and_export(full_run, tmp_path):
     assert cfg2 == cfg and (tmp_path / "policy.npz").stat().st_size < (out / train.CKPT).stat().st_size / 2
     for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(p2)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    train.export_policy(out, tmp_path / "half.npz", half=True)  # float16 on disk, float32 loaded
+    p3, cfg3, _ = train.load_policy(tmp_path / "half.npz")
+    assert cfg3 == cfg
+    for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(p3)):
+        assert y.dtype == x.dtype
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-3, atol=1e-4)
 
 
 def test_checkpoint_errors(full_run, tmp_path):
