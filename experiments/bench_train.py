@@ -35,9 +35,12 @@ def parse(argv=None):
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--state-only", action="store_true")
     p.add_argument("--backbone", choices=sorted(act.BACKBONES), default=None)
+    p.add_argument("--conv-impl", choices=["lax", "im2col"], default="lax")
     p.add_argument("--episodes", type=int, default=64, help="synthetic episodes on device")
     p.add_argument("--t-max", type=int, default=120)
     p.add_argument("--state-dim", type=int, default=29)
+    p.add_argument("--breakdown", action="store_true",
+                   help="also time the step's parts apart (sampling, backbone, forward, grad)")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     return p.parse_args(argv)
 
@@ -47,6 +50,7 @@ def setup(args):
     over = {"state_dim": args.state_dim, "use_images": not args.state_only}
     if args.bf16:
         over["matmul_dtype"] = "bfloat16"
+    over["conv_impl"] = args.conv_impl
     if args.backbone:
         over["backbone"] = args.backbone
     cfg = act.preset(args.preset, **over)
@@ -72,6 +76,40 @@ def xla_flops(compiled):
         return None
 
 
+def timed(fn, *args, repeats=3) -> tuple:
+    """(first call s, median later call ms) of a jitted fn."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return first, 1e3 * sorted(times)[len(times) // 2]
+
+
+def breakdown(cfg, state, dev_ds, batch_size) -> dict:
+    """ms of each part of the train step on its own, to find where the time goes."""
+    key = jax.random.PRNGKey(3)
+    sample = jax.jit(lambda k: data.sample(k, dev_ds, batch_size, cfg.chunk, cfg.n_obs))
+    batch = sample(key)
+    parts = {"sample": (sample, key),
+             "loss_forward": (jax.jit(lambda p, b: train.loss_fn(p, cfg, b, key)[0]), state.params, batch),
+             "loss_grad": (jax.jit(jax.grad(lambda p, b: train.loss_fn(p, cfg, b, key)[0])), state.params, batch)}
+    if cfg.use_images:
+        tokens = jax.vmap(lambda p, im: act.image_tokens(p, cfg, im), in_axes=(None, 0))
+        parts["image_tokens_forward"] = (jax.jit(tokens), state.params, batch["obs"]["images"])
+        grad_img = jax.grad(lambda p, im: tokens(p, im).sum())
+        parts["image_tokens_grad"] = (jax.jit(grad_img), state.params, batch["obs"]["images"])
+    out = {}
+    for name, (fn, *args) in parts.items():
+        first, ms = timed(fn, *args)
+        out[name] = {"ms": ms, "first_call_s": first}
+        print(f"  {name:22s} {ms:10.2f} ms   (first call {first:.1f} s)", flush=True)
+    return out
+
+
 def main(argv=None) -> dict:
     """Run the benchmark and print (and optionally save) a JSON summary."""
     args = parse(argv)
@@ -91,7 +129,7 @@ def main(argv=None) -> dict:
     device = jax.devices()[0]
     fwd = act.forward_flops(cfg)
     model_flops = 3 * fwd * args.batch  # forward + backward (2x) per step, all devices
-    res = {"preset": args.preset, "backbone": cfg.backbone, "images": cfg.use_images,
+    res = {"preset": args.preset, "backbone": cfg.backbone, "conv_impl": cfg.conv_impl, "images": cfg.use_images,
            "matmul_dtype": cfg.matmul_dtype, "batch": args.batch, "devices": mesh.size,
            "device_kind": device.device_kind, "params": act.count_params(state.params),
            "fwd_gflop_per_example": fwd / 1e9, "step_ms": 1e3 * dt, "samples_per_s": args.batch / dt,
@@ -101,7 +139,9 @@ def main(argv=None) -> dict:
     if device.platform == "gpu":
         for name, peak in PEAKS.items():
             res[f"mfu_vs_{name}"] = model_flops / dt / (peak * mesh.size)
-    print(json.dumps(res, indent=1))
+    print(json.dumps(res, indent=1), flush=True)
+    if args.breakdown:
+        res["breakdown"] = breakdown(cfg, state, dev_ds, args.batch)
     if args.out:
         data.write_json(args.out, res)
     return res

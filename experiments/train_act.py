@@ -39,6 +39,8 @@ def parse(argv=None):
     g.add_argument("--state-only", dest="use_images", action="store_false")
     p.add_argument("--no-state", action="store_true", help="ignore the privileged state (pose + images)")
     p.add_argument("--backbone", choices=sorted(act.BACKBONES), default=None)
+    p.add_argument("--conv-impl", choices=["lax", "im2col"], default=None,
+                   help="convolutions as XLA/cuDNN convs (default) or as slices + one matmul")
     p.add_argument("--kl-weight", type=float, default=None)
     p.add_argument("--dropout", type=float, default=None)
     p.add_argument("--log-every", type=int, default=50)
@@ -55,7 +57,7 @@ def model_config(args, manifest) -> act.ACTConfig:
     """The preset, with overrides from the flags and shapes from the dataset manifest."""
     keys = manifest["keys"]
     over = {"state_dim": keys["state"]["shape"][0], "use_state": not args.no_state}
-    for name in ("use_images", "backbone", "kl_weight", "dropout"):
+    for name in ("use_images", "backbone", "conv_impl", "kl_weight", "dropout"):
         if getattr(args, name) is not None:
             over[name] = getattr(args, name)
     if args.bf16:

@@ -58,6 +58,7 @@ class ACTConfig:
     resnet_width: int = 64  # channels of the first ResNet stage (64 in ResNet-18)
     gn_groups: int = 8
     matmul_dtype: str = "float32"  # "float32" | "bfloat16"
+    conv_impl: str = "lax"  # "lax" (XLA/cuDNN convolution) | "im2col" (shifted slices + one matmul)
 
     def __post_init__(self):
         """Fail early, naming the field, on configs the model cannot build."""
@@ -65,6 +66,8 @@ class ACTConfig:
             raise ValueError(f"d_model={self.d_model} is not divisible by n_heads={self.n_heads}")
         if self.backbone not in BACKBONES:
             raise ValueError(f"backbone={self.backbone!r}; expected one of {sorted(BACKBONES)}")
+        if self.conv_impl not in ("lax", "im2col"):
+            raise ValueError(f"conv_impl={self.conv_impl!r}; expected 'lax' or 'im2col'")
         if self.matmul_dtype not in ("float32", "bfloat16"):
             raise ValueError(f"matmul_dtype={self.matmul_dtype!r}; expected 'float32' or 'bfloat16'")
         chans = self.cnn_channels if self.backbone == "cnn" else (self.resnet_width,)
@@ -209,8 +212,27 @@ def conv_spec(k, c_in, c_out):
     return {"w": Init((k, k, c_in, c_out), math.sqrt(2.0 / (k * k * c_in))), "b": Init((c_out,))}
 
 
+def same_pad(n, k, s) -> tuple:
+    """(low, high) padding of one axis of length n for a SAME k-wide, stride-s convolution."""
+    total = max((-(-n // s) - 1) * s + k - n, 0)
+    return total // 2, total - total // 2
+
+
+def conv_im2col(x, w, stride):
+    """SAME convolution as k*k shifted, strided slices and one matmul: (N, H, W, C) -> float32 (N, Ho, Wo, O)."""
+    k, (n, h, wd, c) = w.shape[0], x.shape
+    ho, wo = -(-h // stride), -(-wd // stride)
+    xp = jnp.pad(x, ((0, 0), same_pad(h, k, stride), same_pad(wd, k, stride), (0, 0)))
+    cols = [xp[:, i:i + (ho - 1) * stride + 1:stride, j:j + (wo - 1) * stride + 1:stride]
+            for i in range(k) for j in range(k)]
+    patches = jnp.stack(cols, axis=3)  # (N, Ho, Wo, k*k, C), the HWIO kernel's (kh, kw) order
+    return jnp.einsum("nhwpc,pco->nhwo", patches, w.reshape(k * k, c, -1), preferred_element_type=jnp.float32)
+
+
 def conv(p, x, stride, cfg):
     """SAME-padded convolution of an (N, H, W, C) batch; the output is upcast to float32."""
+    if cfg.conv_impl == "im2col":  # plain matmuls: no cuDNN algorithm choice or autotuning
+        return conv_im2col(x.astype(cfg.mdt), p["w"].astype(cfg.mdt), stride) + p["b"]
     # No preferred_element_type here: cuDNN convolutions want the output in the input dtype
     # (they accumulate in float32 internally either way).
     y = jax.lax.conv_general_dilated(

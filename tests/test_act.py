@@ -133,3 +133,23 @@ def test_flop_estimate_matches_xla(tiny):
     cost = cost[0] if isinstance(cost, list) else cost
     ratio = cost["flops"] / act.forward_flops(cfg)
     assert 0.8 < ratio < 1.25, ratio
+
+
+@pytest.mark.parametrize("hw,stride,k", [((7, 9), 1, 3), ((7, 9), 2, 3), ((8, 6), 2, 3), ((5, 5), 2, 1)])
+def test_im2col_conv_matches_lax(hw, stride, k):
+    rng = np.random.default_rng(1)
+    x = jnp.asarray(rng.normal(size=(2, *hw, 4)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(k, k, 4, 5)), jnp.float32)
+    ref = jax.lax.conv_general_dilated(x, w, (stride, stride), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                       precision="highest")
+    np.testing.assert_allclose(act.conv_im2col(x, w, stride), ref, rtol=1e-5, atol=1e-4)
+
+
+def test_im2col_model_matches_lax(tiny):
+    cfg, params = tiny
+    obs, actions = example(cfg)
+    ref = APPLY(params, cfg, obs, actions, np.zeros(25, bool))[0]
+    out = APPLY(params, act.preset("tiny", state_dim=S, conv_impl="im2col"), obs, actions, np.zeros(25, bool))[0]
+    np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="conv_impl='cudnn'"):
+        act.preset("tiny", conv_impl="cudnn")
