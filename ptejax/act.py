@@ -220,7 +220,7 @@ def same_pad(n, k, s) -> tuple:
 
 def conv_im2col(x, w, stride):
     """SAME convolution as k*k shifted, strided slices and one matmul: (N, H, W, C) -> float32 (N, Ho, Wo, O)."""
-    k, (n, h, wd, c) = w.shape[0], x.shape
+    k, (_, h, wd, c) = w.shape[0], x.shape
     ho, wo = -(-h // stride), -(-wd // stride)
     xp = jnp.pad(x, ((0, 0), same_pad(h, k, stride), same_pad(wd, k, stride), (0, 0)))
     cols = [xp[:, i:i + (ho - 1) * stride + 1:stride, j:j + (wo - 1) * stride + 1:stride]
