@@ -1,10 +1,14 @@
 """Demonstrator success per task and condition, in one vmapped rollout per task.
 
     python experiments/eval_expert.py --episodes 256 --tasks single four --out runs/expert
+    python experiments/eval_expert.py --merge runs/e_s*/expert_eval.json --out runs/expert_all
+
+--merge pools earlier runs (different --seed values give disjoint episodes) per task and condition.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -41,14 +45,48 @@ def evaluate(task: str, per_condition: int, seed: int) -> dict:
             "device": str(jax.devices()[0].device_kind)}
 
 
+def pool(rows: list) -> dict:
+    """One summary from several runs' summaries of the same task (success-weighted mean times)."""
+    n = sum(r["episodes"] for r in rows)
+    ok = [round(r["success"] * r["episodes"]) for r in rows]
+    mean = sum(k * (r["mean_time_s"] or 0.0) for k, r in zip(ok, rows)) / max(sum(ok), 1)
+    out = {"episodes": n, "success": sum(ok) / n, "successes": sum(ok), "mean_time_s": mean,
+           "failures": {k: sum(r["failures"][k] for r in rows) for k in rows[0]["failures"]}}
+    if all("std_time_s" in r for r in rows):  # pooled: within-run variance + spread of run means
+        var = sum(k * ((r["std_time_s"] or 0.0) ** 2 + ((r["mean_time_s"] or 0.0) - mean) ** 2)
+                  for k, r in zip(ok, rows)) / max(sum(ok), 1)
+        out["std_time_s"] = var ** 0.5
+    return out
+
+
+def merge(paths: list) -> list:
+    """Pool expert_eval.json files per task and condition."""
+    by_task = {}
+    for path in paths:
+        for r in json.loads(Path(path).read_text())["results"]:
+            by_task.setdefault(r["task"], []).append(r)
+    results = []
+    for task, rs in by_task.items():
+        total = pool([{**r, "failures": {k: sum(c["failures"][k] for c in r["conditions"].values())
+                                         for k in next(iter(r["conditions"].values()))["failures"]}}
+                      for r in rs])
+        conds = {c: pool([r["conditions"][c] for r in rs]) for c in rs[0]["conditions"]}
+        results.append({"task": task, **total, "runs": len(rs), "conditions": conds,
+                        "bad_action": sum(r["bad_action"] for r in rs),
+                        "wall_s_incl_compile": sum(r["wall_s_incl_compile"] for r in rs),
+                        "device": sorted({r["device"] for r in rs})})
+    return results
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--episodes", type=int, default=256, help="episodes per condition")
     p.add_argument("--tasks", nargs="+", default=["single", "four"], choices=sorted(env.TASKS))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--merge", nargs="+", default=None, help="pool these expert_eval.json files instead")
     p.add_argument("--out", default="runs/expert")
     args = p.parse_args()
-    results = [evaluate(t, args.episodes, args.seed) for t in args.tasks]
+    results = merge(args.merge) if args.merge else [evaluate(t, args.episodes, args.seed) for t in args.tasks]
     for r in results:
         print(f"{r['task']:7s} success {100 * r['success']:.1f}% over {r['episodes']} episodes, "
               f"mean time {r['mean_time_s']} s (± {r['std_time_s']})")
