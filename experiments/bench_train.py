@@ -11,10 +11,13 @@ the relevant peak is TF32 (495 spec), shown too. CPU has no peak here: MFU is no
 """
 
 import argparse
+import collections
+import gzip
 import json
 import os
 import sys
 import time
+from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # run from a checkout
 
@@ -41,6 +44,7 @@ def parse(argv=None):
     p.add_argument("--state-dim", type=int, default=29)
     p.add_argument("--breakdown", action="store_true",
                    help="also time the step's parts apart (sampling, backbone, forward, grad)")
+    p.add_argument("--trace", default=None, help="profile 2 steps into this folder; print the top ops")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     return p.parse_args(argv)
 
@@ -87,6 +91,35 @@ def timed(fn, *args, repeats=3) -> tuple:
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
     return first, 1e3 * sorted(times)[len(times) // 2]
+
+
+def top_ops(trace_dir, n=20) -> list:
+    """[(process, op name, total ms)] of the n longest ops in a perfetto trace (device ops if any)."""
+    files = sorted(Path(trace_dir).glob("**/*.trace.json.gz"))
+    if not files:
+        return []
+    events = json.load(gzip.open(files[-1]))
+    events = events["traceEvents"] if isinstance(events, dict) else events
+    procs = {e["pid"]: e["args"]["name"] for e in events if e.get("ph") == "M" and e.get("name") == "process_name"}
+    device = {p for p, name in procs.items() if "device" in name.lower() or "gpu" in name.lower()}
+    total = collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and (not device or e["pid"] in device):
+            total[(procs.get(e["pid"], "?"), e["name"])] += e.get("dur", 0) / 1e3
+    return [(p, name, round(ms, 3)) for (p, name), ms in total.most_common(n)]
+
+
+def profile(compiled, state, dev_ds, trace_dir):
+    """Trace two steps and print the ops that took longest."""
+    key = jax.random.PRNGKey(4)
+    with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
+        for i in range(2):
+            state, metrics = compiled(state, dev_ds, jax.random.fold_in(key, i))
+        jax.block_until_ready(metrics)
+    ops = top_ops(trace_dir)
+    for p, name, ms in ops:
+        print(f"  {ms:10.2f} ms  {p[:24]:24s} {name[:100]}")
+    return state, ops
 
 
 def breakdown(cfg, state, dev_ds, batch_size) -> dict:
@@ -140,10 +173,14 @@ def main(argv=None) -> dict:
         for name, peak in PEAKS.items():
             res[f"mfu_vs_{name}"] = model_flops / dt / (peak * mesh.size)
     print(json.dumps(res, indent=1), flush=True)
+    save = lambda: args.out and data.write_json(args.out, res)  # after each part: a cut-short run keeps what it did
+    save()
+    if args.trace:
+        state, res["trace_top_ops_2_steps"] = profile(compiled, state, dev_ds, args.trace)
+        save()
     if args.breakdown:
         res["breakdown"] = breakdown(cfg, state, dev_ds, args.batch)
-    if args.out:
-        data.write_json(args.out, res)
+        save()
     return res
 
 

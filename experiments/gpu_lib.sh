@@ -4,7 +4,7 @@ export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:
 mkdir -p $R $OUT
 T0=$(date +%s); DEADLINE=${DEADLINE:-580}
 log() { echo "== $(date +%T) +$(( $(date +%s) - T0 ))s $*" | tee -a $R/log.txt; }
-pack() { cp $R/log.txt $OUT/; tar czf $OUT/results.tgz --exclude='*.npz' --exclude='demos*' $R 2>/dev/null
+pack() { cp $R/log.txt $OUT/; tar czf $OUT/results.tgz --exclude='*.npz' --exclude='demos*' --exclude='*.xplane.pb' --exclude='*.trace.json.gz' $R 2>/dev/null
          [ -n "${PACK_EXTRA:-}" ] && $PACK_EXTRA; true; }
 run() {  # run LIMIT CMD...: at most LIMIT s and never past the deadline; packs afterwards
   local t=$1; shift; local left=$(( DEADLINE - ($(date +%s) - T0) ))
