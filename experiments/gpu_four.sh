@@ -3,6 +3,7 @@
 # demonstrations with images, a `small` image policy (images + pose, no privileged state, as in the
 # paper), then four_block.py at f = 0 and 19 with a small sweep around it, 100 episodes per f.
 #   DEADLINE=570 bash experiments/gpu_four.sh          Back in $OUT: log.txt and results.tgz.
+# TRAIN_EXTRA adds train_act.py flags (e.g. "--conv-impl im2col").
 # Dry run on a CPU: PRESET=tiny N_DEMOS=8 DEMO_BATCH=8 STEPS=20 BATCH=8 TRAIN_S=60 bash experiments/gpu_four.sh
 set -u
 OUT=${OUT:-runs/gpu_four}; R=runs/gpu_four
@@ -13,7 +14,7 @@ P=$R/act_four_$PRESET
 run 220 python experiments/collect_demos.py --task four --episodes $N_DEMOS --batch $DEMO_BATCH --out $R/demos_four
 run $((TRAIN_S + 60)) python experiments/train_act.py --data $R/demos_four --out $P --preset $PRESET \
     --images --no-state --bf16 --steps $STEPS --batch $BATCH --lr 3e-4 --ckpt-every 1000 --log-every 100 \
-    --no-progress --max-seconds $TRAIN_S
+    --no-progress --max-seconds $TRAIN_S ${TRAIN_EXTRA:-}
 run 250 python experiments/four_block.py --policy $P --f 0 19 --sweep 15 23 --episodes 100 --expert-episodes 0 \
     --batch 400 --video-f --out $R/four_block
 log done
