@@ -194,3 +194,20 @@ def test_bench_runs_on_cpu_tiny():
     res = script("bench_train").main(["--preset", "tiny", "--batch", "8", "--steps", "2", "--warmup", "1",
                                       "--episodes", "4", "--t-max", "30", "--state-only"])
     assert res["samples_per_s"] > 0 and np.isfinite(res["loss"]) and res["fwd_gflop_per_example"] > 0
+
+
+def test_heldout_l1_trained_beats_untrained(full_run, dataset, tmp_path):
+    """heldout_l1.py: the trained tiny policy's open-loop chunk error is well below an untrained one's."""
+    heldout = script("heldout_l1")
+    out, _, _ = full_run
+    train.export_policy(out, tmp_path / "trained.npz")
+    flat, meta = checkpoint.read(tmp_path / "trained.npz")
+    _, cfg, _ = train.load_policy(tmp_path / "trained.npz")
+    meta = {k: v for k, v in meta.items() if k not in ("format", "version", "signature")}
+    checkpoint.save(tmp_path / "untrained.npz", {"params": act.init(jax.random.PRNGKey(5), cfg)}, meta)
+    run = lambda p: heldout.main(["--policy", str(p), "--data", dataset, "--batches", "2", "--batch", "16",
+                                  "--out", str(tmp_path / "l1.json")])
+    trained, untrained = run(tmp_path / "trained.npz"), run(tmp_path / "untrained.npz")
+    assert trained["examples"] == 32 and json.loads((tmp_path / "l1.json").read_text())["examples"] == 32
+    assert trained["l1_normalised"] < 0.7 * untrained["l1_normalised"]
+    assert trained["chunk"]["position_mm"] < untrained["chunk"]["position_mm"]
