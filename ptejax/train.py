@@ -116,7 +116,7 @@ def run_meta(cfg, ocfg, tcfg, ds) -> dict:
 
 def config_diff(stored: dict, current: dict, section: str, skip=()) -> list:
     """'section.field: checkpoint X, this run Y' for each differing field."""
-    current = json.loads(json.dumps(current))  # tuples -> lists, as stored
+    stored, current = json.loads(json.dumps(stored)), json.loads(json.dumps(current))  # tuples -> lists
     keys = sorted((set(stored) | set(current)) - set(skip))
     return [f"{section}.{k}: checkpoint {stored.get(k)!r}, this run {current.get(k)!r}"
             for k in keys if stored.get(k) != current.get(k)]
@@ -243,8 +243,21 @@ def plot_losses(csv_path, png_path):
 # ----------------------------------------------------------------------------- loop
 
 
-def start_state(out, cfg, ocfg, tcfg, ds, key, resume, log) -> TrainState:
-    """Fresh state, or the checkpoint in `out` when resuming (fresh if there is none)."""
+# Fields that change how a model runs, not its parameters: a warm start may differ in them.
+RUNTIME_FIELDS = ("matmul_dtype", "conv_impl", "dropout", "kl_weight")
+
+
+def warm_params(path, cfg) -> tuple:
+    """(params, norm) of a saved policy whose parameters fit `cfg`, for a warm start."""
+    params, pcfg, norm = load_policy(path)
+    diff = config_diff(pcfg.to_dict(), cfg.to_dict(), "model", RUNTIME_FIELDS)
+    if diff:
+        raise checkpoint.CheckpointError(f"{path}: cannot warm-start from it: " + "; ".join(diff))
+    return params, norm
+
+
+def start_state(out, cfg, ocfg, tcfg, ds, key, resume, log, warm=None) -> TrainState:
+    """Fresh state (with the params `warm` if given), or the checkpoint in `out` when resuming."""
     ckpt = Path(out) / CKPT
     if resume and ckpt.exists():
         state = restore_state(ckpt, cfg, ocfg, tcfg, ds)
@@ -252,11 +265,11 @@ def start_state(out, cfg, ocfg, tcfg, ds, key, resume, log) -> TrainState:
         return state
     if resume:
         log(f"--resume: no checkpoint at {ckpt}, starting fresh")
-    return init_state(key, cfg)
+    return init_state(key, cfg) if warm is None else TrainState(warm, optim.init(warm))
 
 
 def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=None, mesh=None,
-        progress=True, log=print, max_seconds=None) -> TrainState:
+        progress=True, log=print, max_seconds=None, init_from=None) -> TrainState:
     """Train on `ds`, writing out_dir/{config.json, loss.csv, loss.png, ckpt/}.
 
     Args:
@@ -266,6 +279,9 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
         steps (0: never); results go to out_dir/eval.csv.
       mesh: a 1-D "data" mesh (default: all local devices).
       max_seconds: stop (with a checkpoint) at the first log step past this wall time; --resume goes on.
+      init_from: a saved policy (checkpoint or export) to start the params from (a warm start: fresh
+        optimiser, schedule from step 0); the run then uses that policy's normalisation statistics,
+        so the continued model sees its inputs scaled as before.
     """
     from tqdm import tqdm
 
@@ -275,7 +291,13 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     if tcfg.batch % mesh.size:
         raise ValueError(f"batch {tcfg.batch} is not divisible by the {mesh.size} devices")
     k_init, k_train = jax.random.split(jax.random.PRNGKey(tcfg.seed))
-    state = jax.device_put(start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log), replicated(mesh))
+    warm = None
+    if init_from is not None:
+        warm, norm = warm_params(init_from, cfg)
+        ds = dataclasses.replace(ds, norm=norm)
+        log(f"warm start: params and normalisation from {init_from}, fresh optimiser state")
+    state = start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log, warm)
+    state = jax.device_put(state, replicated(mesh))
     start, end = int(state.opt.step), min(tcfg.steps, stop_at or tcfg.steps)
     data.write_json(out / "config.json", run_meta(cfg, ocfg, tcfg, ds))
     dev_ds = data.to_device(ds, replicated(mesh))

@@ -211,3 +211,23 @@ def test_heldout_l1_trained_beats_untrained(full_run, dataset, tmp_path):
     assert trained["examples"] == 32 and json.loads((tmp_path / "l1.json").read_text())["examples"] == 32
     assert trained["l1_normalised"] < 0.7 * untrained["l1_normalised"]
     assert trained["chunk"]["position_mm"] < untrained["chunk"]["position_mm"]
+
+
+def test_warm_start_continues_from_a_policy(full_run, dataset, tmp_path):
+    """--init-from: step-0 params are the policy's; the loss starts where it ended; a misfit is refused."""
+    out, state, _ = full_run
+    train.export_policy(out, tmp_path / "policy.npz")
+    warm = train_act.main(args(dataset, tmp_path / "warm", "--init-from", str(tmp_path / "policy.npz"),
+                               "--stop-at", "10"))
+    first_full = float(read_csv(out / "loss.csv")[0]["l1"])
+    first_warm = float(read_csv(tmp_path / "warm" / "loss.csv")[0]["l1"])
+    assert first_warm < 0.5 * first_full
+    assert int(warm.opt.step) == 10
+    params, cfg, _ = train.load_policy(out)
+    with pytest.raises(checkpoint.CheckpointError, match="d_model"):
+        train.warm_params(tmp_path / "policy.npz", act.preset("tiny", state_dim=7, image_hw=(16, 16), d_model=48))
+    p, _ = train.warm_params(tmp_path / "policy.npz", cfg)  # runtime fields (dtype, conv) may differ
+    _ = train.warm_params(tmp_path / "policy.npz", act.preset("tiny", state_dim=7, image_hw=(16, 16),
+                                                              matmul_dtype="bfloat16", conv_impl="im2col"))
+    for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(p)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
