@@ -3,6 +3,8 @@
 # float16 export joined from parts, carried in as POLICY=path.npz): closed-loop single-block success
 # at f = 0, 5, 10 (sweep_f, 100 episodes each), then bench_env (issue 2), then the unseen objects.
 #   POLICY=runs/policy_base.npz DEADLINE=565 bash experiments/gpu_eval.sh   Back: log.txt, results.tgz
+# A 28 MB policy, the snapshot and all of .whl (29 MB) pass the 64 MiB carry limit only just: carry
+# a .whl without mujoco_studio and pyopengl (not imported by ptejax; 18 MB) instead.
 set -u
 OUT=${OUT:-runs/gpu_eval}; R=runs/gpu_eval; POLICY=${POLICY:?set POLICY to an exported policy .npz}
 EPISODES=${EPISODES:-100}; UNSEEN=${UNSEEN:-50}
