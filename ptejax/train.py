@@ -250,7 +250,8 @@ RUNTIME_FIELDS = ("matmul_dtype", "conv_impl", "dropout", "kl_weight")
 def warm_params(path, cfg) -> tuple:
     """(params, norm) of a saved policy whose parameters fit `cfg`, for a warm start."""
     params, pcfg, norm = load_policy(path)
-    diff = config_diff(pcfg.to_dict(), cfg.to_dict(), "model", RUNTIME_FIELDS)
+    unused = ("state_dim",) if not (pcfg.use_state or cfg.use_state) else ()  # no state input: no shape
+    diff = config_diff(pcfg.to_dict(), cfg.to_dict(), "model", RUNTIME_FIELDS + unused)
     if diff:
         raise checkpoint.CheckpointError(f"{path}: cannot warm-start from it: " + "; ".join(diff))
     return params, norm

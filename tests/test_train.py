@@ -1,6 +1,6 @@
 """Training end to end on CPU: loss falls, kill + resume == uninterrupted, checkpoints, 4-device DP."""
-
 import csv
+import dataclasses
 import importlib.util
 import json
 import os
@@ -231,3 +231,11 @@ def test_warm_start_continues_from_a_policy(full_run, dataset, tmp_path):
                                                               matmul_dtype="bfloat16", conv_impl="im2col"))
     for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(p)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with pytest.raises(checkpoint.CheckpointError, match="state_dim"):  # a state input of another size
+        train.warm_params(tmp_path / "policy.npz", act.preset("tiny", state_dim=9, image_hw=(16, 16)))
+    blind = dataclasses.replace(cfg, use_state=False)  # no state input: its size has no weights
+    meta = checkpoint.read(tmp_path / "policy.npz")[1]
+    meta = {k: v for k, v in meta.items() if k not in ("format", "version", "signature")}
+    meta["config"]["model"] = blind.to_dict()
+    checkpoint.save(tmp_path / "blind.npz", {"params": act.init(jax.random.PRNGKey(1), blind)}, meta)
+    train.warm_params(tmp_path / "blind.npz", dataclasses.replace(blind, state_dim=21))
