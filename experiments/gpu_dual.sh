@@ -2,7 +2,8 @@
 # Device job (one GPU call, < 10 min): two trainings side by side on one GPU, which one alone
 # leaves mostly idle (the base step is launch-bound: MFU ~6 %): the single-block `base` policy
 # warm-started from a carried-in one (gpu_base.sh: new demos, more steps, then f = 0/5/10) and a
-# four-block `base` policy warm-started from the same one (gpu_four.sh, EVAL=0: exported only).
+# four-block `base` policy warm-started from the same one (gpu_four.sh; FOUR_EVAL=1 also runs
+# four_block.py with FOUR_F, default f = 0, 19 and the sweep 15, 23). KEEP=dir copies both policies there.
 #   INIT_FROM=../.policy/base.npz DEADLINE=565 bash experiments/gpu_dual.sh
 # Back in $OUT/single and $OUT/four: log.txt, results.tgz, policy parts. Timings of a shared GPU
 # are not benchmark figures (bench_train.py is).
@@ -12,7 +13,8 @@ OUT=${OUT:-runs/gpu_dual}; export DEADLINE=${DEADLINE:-565} INIT_FROM XLA_PYTHON
 mkdir -p $OUT/single $OUT/four
 OUT=$OUT/single SEED=${SEED:-1} N_DEMOS=${N_DEMOS:-400} STEPS=${STEPS:-12000} TRAIN_S=${TRAIN_S:-250} UNSEEN=0 \
     bash experiments/gpu_base.sh > /dev/null 2>&1 &
-OUT=$OUT/four PRESET=base LR=1e-4 N_DEMOS=${FOUR_DEMOS:-400} DEMO_BATCH=200 STEPS=12000 \
-    TRAIN_S=${FOUR_TRAIN_S:-330} EVAL=0 bash experiments/gpu_four.sh > /dev/null 2>&1 &
+OUT=$OUT/four PRESET=base LR=1e-4 N_DEMOS=${FOUR_DEMOS:-120} DEMO_BATCH=${FOUR_DEMOS:-120} STEPS=12000 \
+    TRAIN_S=${FOUR_TRAIN_S:-180} EVAL=${FOUR_EVAL:-0} bash experiments/gpu_four.sh > /dev/null 2>&1 &
 wait
+[ -n "${KEEP:-}" ] && mkdir -p $KEEP && cp runs/gpu_base/policy.npz runs/gpu_four/policy_four.npz $KEEP/ 2>/dev/null
 tail -n 30 $OUT/single/log.txt $OUT/four/log.txt

@@ -19,6 +19,6 @@ run $((TRAIN_S + 60)) python experiments/train_act.py --data $R/demos_four --out
     --no-progress --max-seconds $TRAIN_S ${INIT_FROM:+--init-from $INIT_FROM} ${TRAIN_EXTRA:-}
 python -c "from ptejax import train; train.export_policy('$P', '$R/policy_four.npz', half=True)" && \
     split -b 15M -d $R/policy_four.npz $OUT/policy_four.npz.part && ls -l $OUT | tee -a $R/log.txt
-[ "${EVAL:-1}" = 1 ] && run 250 python experiments/four_block.py --policy $P --f 0 19 --sweep 15 23 --episodes 100 \
+[ "${EVAL:-1}" = 1 ] && run 250 python experiments/four_block.py --policy $P ${FOUR_F:---f 0 19 --sweep 15 23} --episodes 100 \
     --expert-episodes 0 --batch 400 --video-f --out $R/four_block
 log done
