@@ -4,7 +4,7 @@
 # paper), then four_block.py at f = 0 and 19 with a small sweep around it, 100 episodes per f.
 #   DEADLINE=570 bash experiments/gpu_four.sh          Back in $OUT: log.txt, results.tgz, policy.npz.part*
 # INIT_FROM=policy.npz warm-starts from a carried-in policy of the same preset (e.g. the single-block
-# `base` policy: PRESET=base); EVAL=0 stops after the float16 export (evaluate it in a later call with
+# `base` policy: PRESET=base); SEND_POLICY=0 keeps the export out of $OUT; EVAL=0 stops after the export (evaluate it in a later call with
 # four_block.py --policy); TRAIN_EXTRA adds train_act.py flags.
 # Dry run on a CPU: PRESET=tiny N_DEMOS=8 DEMO_BATCH=8 STEPS=20 BATCH=8 TRAIN_S=60 bash experiments/gpu_four.sh
 set -u
@@ -18,7 +18,7 @@ run $((TRAIN_S + 60)) python experiments/train_act.py --data $R/demos_four --out
     --images --no-state --bf16 --steps $STEPS --batch $BATCH --lr $LR --ckpt-every 1000 --log-every 100 \
     --no-progress --max-seconds $TRAIN_S ${INIT_FROM:+--init-from $INIT_FROM} ${TRAIN_EXTRA:-}
 python -c "from ptejax import train; train.export_policy('$P', '$R/policy_four.npz', half=True)" && \
-    split -b 15M -d $R/policy_four.npz $OUT/policy_four.npz.part && ls -l $OUT | tee -a $R/log.txt
+    { [ "${SEND_POLICY:-1}" = 0 ] || split -b 15M -d $R/policy_four.npz $OUT/policy_four.npz.part; } && ls -l $OUT | tee -a $R/log.txt
 [ "${EVAL:-1}" = 1 ] && run 250 python experiments/four_block.py --policy $P ${FOUR_F:---f 0 19 --sweep 15 23} --episodes 100 \
     --expert-episodes 0 --batch 400 --video-f --out $R/four_block
 log done
