@@ -295,6 +295,8 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     warm = None
     if init_from is not None:
         warm, norm = warm_params(init_from, cfg)
+        if not cfg.use_state:  # the state is not an input: keep this data's stats (another task's size)
+            norm = {**norm, "state": ds.norm["state"]}
         ds = dataclasses.replace(ds, norm=norm)
         log(f"warm start: params and normalisation from {init_from}, fresh optimiser state")
     state = start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log, warm)

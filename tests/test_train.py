@@ -239,3 +239,9 @@ def test_warm_start_continues_from_a_policy(full_run, dataset, tmp_path):
     meta["config"]["model"] = blind.to_dict()
     checkpoint.save(tmp_path / "blind.npz", {"params": act.init(jax.random.PRNGKey(1), blind)}, meta)
     train.warm_params(tmp_path / "blind.npz", dataclasses.replace(blind, state_dim=21))
+    other = data.DatasetWriter(tmp_path / "other", {"task": "synthetic"})  # another task's state size
+    other.add(*data.synthetic(4, t_max=40, state_dim=11, image_hw=(16, 16), seed=7))
+    other.close()
+    moved = train_act.main(args(str(tmp_path / "other"), tmp_path / "moved", "--no-state", "--init-from",
+                                str(tmp_path / "blind.npz"), "--stop-at", "2"))
+    assert int(moved.opt.step) == 2 and np.isfinite(float(read_csv(tmp_path / "moved" / "loss.csv")[-1]["loss"]))
