@@ -1,0 +1,65 @@
+"""Unseen objects (experiments/unseen_objects.py): the scenes, the colour bookkeeping and the box a
+released object lands in, against physical expectations."""
+import importlib.util
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ptejax import env, metrics, scene
+
+_spec = importlib.util.spec_from_file_location(
+    "unseen_objects", Path(__file__).resolve().parent.parent / "experiments" / "unseen_objects.py")
+unseen = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(unseen)
+CFG = env.EnvConfig(task="single")
+
+
+@pytest.mark.parametrize("name", list(unseen.OBJECTS))
+def test_object_scene_has_the_object_in_its_colour(name):
+    shape, colour, _ = unseen.OBJECTS[name]
+    sys_ = unseen.object_sys(CFG, shape, colour)
+    model = unseen.object_model(shape)
+    body = model.geom_bodyid[sys_.idx.block_geom[0]]
+    parts = [g for g in range(model.ngeom) if model.geom_bodyid[g] == body]
+    assert len(parts) == 1 + shape.studs  # the brick and its studs
+    np.testing.assert_allclose(np.asarray(sys_.rgba)[parts], np.tile(scene.COLORS[colour], (len(parts), 1)))
+    np.testing.assert_allclose(model.geom_size[sys_.idx.block_geom[0]], shape.half, atol=1e-9)
+    sink = model.geom("colour_sink").id  # the env's yellow/blue painting goes to a hidden geom instead
+    assert sys_.idx.block_parts == ((sink,),) and model.geom_pos[sink][2] < -1.0
+
+
+def test_box_colour_follows_the_layout():
+    box = np.array([0, 1, -1, 0, 1, -1])
+    swapped = np.array([False, False, False, True, True, True])
+    assert unseen.box_colour(box, swapped).tolist() == ["yellow", "blue", "none", "blue", "yellow", "none"]
+
+
+def test_starts_are_on_the_table_centre_not_over_a_box():
+    half_z = unseen.OBJECTS["blue_4stud"][0].half[2]
+    pos, yaw = unseen.layouts(jax.random.PRNGKey(0), 64, half_z)
+    pos, yaw = np.asarray(pos), np.asarray(yaw)
+    assert pos.shape == (64, 1, 3) and yaw.shape == (64, 1)
+    assert np.all(np.abs(pos[..., 0]) < 0.23) and np.all(np.abs(pos[..., 1]) < 0.1)
+    np.testing.assert_allclose(pos[..., 2], half_z + 1e-4)
+    assert not np.any(np.asarray(jax.vmap(lambda p: metrics.in_box(p, 0.0))(pos)))
+
+
+def test_released_unseen_object_lands_in_the_box_below():
+    """A green 3-stud dropped over the left box ends there: 'blue' in the basic layout, 'yellow' swapped."""
+    shape, colour, _ = unseen.OBJECTS["green_3stud"]
+    sys_ = unseen.object_sys(CFG, shape, colour)
+
+    @jax.jit
+    def drop(key, condition):
+        s = env.reset(sys_, key, condition)
+        s = env.set_blocks(sys_, s, jnp.array([[-scene.BOX_X, 0.01, 0.10]]), jnp.array([0.4]))
+        s = jax.lax.fori_loop(0, 25, lambda _, s: env.step(sys_, s, s.target), s)  # 1.25 s to settle
+        return unseen.rollout_metrics.final_box(s), s.swapped, s.dropped
+
+    for condition, want in ((0, "blue"), (1, "yellow")):
+        box, swapped, dropped = drop(jax.random.PRNGKey(condition), condition)
+        assert not bool(dropped[0]) and int(box[0]) == 1
+        assert unseen.box_colour(np.asarray(box), np.asarray(swapped)).tolist() == [want]
