@@ -2,6 +2,7 @@
 
     python experiments/collect_demos.py --task single --episodes 1000 --out runs/demos_single
     python experiments/collect_demos.py --task single --episodes 64 --batch 16 --state-only --out /tmp/d
+    python experiments/collect_demos.py --task four --episodes 240 --batch 120 --seconds 55 --out runs/demos_four
 
 Conditions (basic, boxes swapped, lights off, both) come in equal shares. Each batch of
 episodes is one jitted rollout; only successful demonstrations are kept, cut at the end of the
@@ -51,6 +52,9 @@ def main():
     p.add_argument("--state-only", action="store_true", help="store no images")
     p.add_argument("--grasp-pause", type=float, default=0.0,
                    help="extra s the demonstrator waits at the grasp point before closing (grasp-timing study)")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="episode horizon (default: the env's, 15 s single / 75 s four); the demonstrator's "
+                        "episodes that do not finish inside it are dropped, and a shorter one renders less")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
     args = p.parse_args()
@@ -58,7 +62,7 @@ def main():
         raise SystemExit(f"--episodes {args.episodes} and --batch {args.batch} must be multiples of 4 "
                          "(four conditions in equal shares)")
     hw = None if args.state_only else parse_hw(args.image_size)
-    cfg = env.EnvConfig(task=args.task, image_hw=hw)
+    cfg = env.EnvConfig(task=args.task, image_hw=hw, max_seconds=args.seconds)
     ecfg = dataclasses.replace(expert.ExpertConfig.for_task(args.task), grasp_pause=args.grasp_pause)
     sys = env.make(cfg)
     writer = data.DatasetWriter(args.out, {"collector": vars(args), "env": repr(cfg), "expert": repr(ecfg),
