@@ -1,6 +1,7 @@
 """Control steps per second of the state-only environment (10 physics substeps each), and contacts.
 
     python experiments/bench_env.py --batches 1024 4096 64 1 --task single
+    python experiments/bench_env.py --breakdown 64 --steps 20      # bare physics vs the whole env.step
 
 Each batch runs whole demonstrator episodes (so grasps and contacts happen) through
 `rollout.expert_episodes`, the same jitted program `eval_expert.py` and `collect_demos.py`
@@ -17,6 +18,8 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from mujoco import mjx
 
 from ptejax import env, expert, io, rollout
 
@@ -44,6 +47,22 @@ def bench(sys: env.Sys, batch: int, steps: int, repeats: int) -> dict:
             "success": float(np.mean(np.asarray(out.success))), "device": jax.devices()[0].device_kind}
 
 
+def breakdown(sys: env.Sys, batch: int, steps: int) -> dict:
+    """Control steps/s of bare physics (substeps x mjx.step) against the whole env.step, arms holding still."""
+    states = jax.vmap(lambda k: env.reset(sys, k, 0))(jax.random.split(jax.random.PRNGKey(0), batch))
+    repeat = lambda f, x, n: jax.lax.scan(lambda x, _: (f(x), None), x, None, length=n)[0]
+    bare = lambda d: repeat(lambda d: mjx.step(sys.model, d), d, sys.cfg.substeps)  # one control period
+    full = lambda s: env.step(sys, s, s.target)
+    out = {"batch": batch, "steps": steps, "device": jax.devices()[0].device_kind}
+    for name, f, x in (("physics", bare, states.data), ("env_step", full, states)):
+        run = jax.jit(lambda x: repeat(jax.vmap(f), x, steps))
+        jax.block_until_ready(run(x))
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(x))
+        out[f"{name}_ctrl_steps_per_s"] = batch * steps / (time.perf_counter() - t0)
+    return out
+
+
 def row_text(r: dict) -> str:
     """One printed row."""
     return (f"{r['task']:7s} {r['batch']:6d} {r['ctrl_steps_per_s']:13.0f} {r['physics_steps_per_s']:11.0f} "
@@ -56,10 +75,16 @@ def main():
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
     p.add_argument("--steps", type=int, default=None, help="control steps (default: a whole episode)")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--breakdown", type=int, default=0, metavar="B",
+                   help="instead: bare physics vs the whole env.step at batch B (where the time goes)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()
     sys = env.make(env.EnvConfig(task=args.task))
     steps = args.steps or sys.cfg.max_steps
+    if args.breakdown:
+        r = breakdown(sys, args.breakdown, args.steps or 20)
+        print(r)
+        return io.write_json(Path(args.out), {"config": vars(args), "breakdown": r})
     print(f"{'task':7s} {'batch':>6s} {'ctrl steps/s':>13s} {'physics/s':>11s} {'compile s':>9s} "
           f"{'slots':>6s} {'active':>6s}   ({jax.devices()[0].device_kind}, {steps} steps)", flush=True)
     rows = []
