@@ -11,12 +11,12 @@
 # a .whl without mujoco_studio and pyopengl (not imported by ptejax; 18 MB) instead.
 set -u
 OUT=${OUT:-runs/gpu_eval}; R=runs/gpu_eval; POLICY=${POLICY:?set POLICY to an exported policy .npz}
-EPISODES=${EPISODES:-100}; UNSEEN_EPS=${UNSEEN_EPS:-50}; BENCH_STEPS=${BENCH_STEPS:-200}
+EPISODES=${EPISODES:-100}; BENCH_BATCHES=${BENCH_BATCHES:-4096 1024 64 1}; UNSEEN_EPS=${UNSEEN_EPS:-50}; BENCH_STEPS=${BENCH_STEPS:-200}
 OBJECTS=${OBJECTS:-blue_4stud green_3stud purple_2stud yellow_green_square yellow_2stud blue_2stud}
 source experiments/gpu_lib.sh
 [ "${SWEEP:-1}" = 1 ] && run 150 python experiments/sweep_f.py --policy $POLICY --f 0 5 10 --episodes $EPISODES \
     --videos 0 --out $R/sweep
-[ "${BENCH:-1}" = 1 ] && run 300 python experiments/bench_env.py --batches 4096 1024 64 1 --task single \
+[ "${BENCH:-1}" = 1 ] && run 300 python experiments/bench_env.py --batches $BENCH_BATCHES --task single \
     --steps $BENCH_STEPS --repeats 2 --out $R/bench_env_single.json
 [ "${FOUR:-0}" = 1 ] && run 300 python experiments/four_block.py --policy $POLICY ${FOUR_F:---f 0 19 --sweep 15 23} \
     --episodes $EPISODES --expert-episodes 0 --batch 400 --video-f --out $R/four_block
