@@ -33,6 +33,7 @@ def parse(argv=None):
     p.add_argument("--min-lr-ratio", type=float, default=0.1, help="cosine floor as a fraction of lr")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from OUT/ckpt if present")
+    p.add_argument("--overwrite", action="store_true", help="start afresh over a run already in OUT")
     p.add_argument("--init-from", default=None,
                    help="warm start: params (and normalisation) from a saved policy of the same model; fresh optimiser")
     p.add_argument("--bf16", action="store_true", help="bfloat16 matmul/conv operands")
@@ -97,7 +98,7 @@ def main(argv=None, eval_fn=None):
           f"{len(jax.local_devices())} device(s): {jax.local_devices()[0].device_kind}")
     return train.fit(ds, cfg, ocfg, tcfg, args.out, resume=args.resume, stop_at=args.stop_at,
                      eval_fn=eval_fn, progress=not args.no_progress,
-                     max_seconds=args.max_seconds, init_from=args.init_from)
+                     max_seconds=args.max_seconds, init_from=args.init_from, overwrite=args.overwrite)
 
 
 if __name__ == "__main__":

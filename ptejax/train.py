@@ -257,9 +257,12 @@ def warm_params(path, cfg) -> tuple:
     return params, norm
 
 
-def start_state(out, cfg, ocfg, tcfg, ds, key, resume, log, warm=None) -> TrainState:
+def start_state(out, cfg, ocfg, tcfg, ds, key, resume, log, warm=None, overwrite=False) -> TrainState:
     """Fresh state (with the params `warm` if given), or the checkpoint in `out` when resuming."""
     ckpt = Path(out) / CKPT
+    if ckpt.exists() and not (resume or overwrite):  # a forgotten --resume would silently restart from scratch
+        raise FileExistsError(f"{out} already holds a run ({ckpt}): pass resume=True (--resume) to continue it, "
+                              f"overwrite=True (--overwrite) to start afresh over it, or another out dir")
     if resume and ckpt.exists():
         state = restore_state(ckpt, cfg, ocfg, tcfg, ds)
         log(f"resumed {ckpt} at step {int(state.opt.step)}")
@@ -270,11 +273,12 @@ def start_state(out, cfg, ocfg, tcfg, ds, key, resume, log, warm=None) -> TrainS
 
 
 def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=None, mesh=None,
-        progress=True, log=print, max_seconds=None, init_from=None) -> TrainState:
+        progress=True, log=print, max_seconds=None, init_from=None, overwrite=False) -> TrainState:
     """Train on `ds`, writing out_dir/{config.json, loss.csv, loss.png, ckpt/}.
 
     Args:
       resume: continue from out_dir/ckpt if it exists (must be the same configs and dataset).
+      overwrite: start afresh even if out_dir holds a checkpoint (otherwise that raises FileExistsError).
       stop_at: stop after this many steps (as if killed) while keeping the `tcfg.steps` schedule.
       eval_fn: called as eval_fn(params, cfg, norm, step) -> {name: float} every tcfg.eval_every
         steps (0: never); results go to out_dir/eval.csv.
@@ -299,7 +303,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
             norm = {**norm, "state": ds.norm["state"]}
         ds = dataclasses.replace(ds, norm=norm)
         log(f"warm start: params and normalisation from {init_from}, fresh optimiser state")
-    state = start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log, warm)
+    state = start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log, warm, overwrite)
     state = jax.device_put(state, replicated(mesh))
     start, end = int(state.opt.step), min(tcfg.steps, stop_at or tcfg.steps)
     data.write_json(out / "config.json", run_meta(cfg, ocfg, tcfg, ds))

@@ -85,12 +85,17 @@ def test_loss_falls_and_outputs(full_run):
 def test_resume_equals_uninterrupted(dataset, tmp_path):
     whole = train_act.main(args(dataset, tmp_path / "a", "--stop-at", "20"))
     train_act.main(args(dataset, tmp_path / "b", "--stop-at", "10"))  # "killed" after step 10
+    with pytest.raises(FileExistsError, match=r"already holds a run .*--resume.*--overwrite"):
+        train_act.main(args(dataset, tmp_path / "b", "--stop-at", "20"))  # a forgotten --resume
     resumed = train_act.main(args(dataset, tmp_path / "b", "--stop-at", "20", "--resume"))
     assert int(resumed.opt.step) == 20
     for x, y in zip(jax.tree.leaves(whole), jax.tree.leaves(resumed)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     la, lb = read_csv(tmp_path / "a" / "loss.csv"), read_csv(tmp_path / "b" / "loss.csv")
     assert [r["loss"] for r in la] == [r["loss"] for r in lb] and len(lb) == 20
+    again = train_act.main(args(dataset, tmp_path / "a", "--stop-at", "20", "--overwrite"))  # afresh, same seed
+    for x, y in zip(jax.tree.leaves(whole), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_resume_refuses_another_config(dataset, full_run, tmp_path):
