@@ -88,7 +88,16 @@ def summarise(out: dict, sel: np.ndarray) -> dict:
             "time_std_s": float(t.std()) if len(t) else float("nan"),
             **{k: counts[k] / max(n, 1) for k in FAILS}, **{f"n_{k}": counts[k] for k in metrics.CLASSES},
             "stalled": int(out["stalled"][sel].sum()), "conflict": int(out["conflict"][sel].sum()),
-            "grasp_drop": int(out["grasp_drop"][sel].sum()), "off_table": int(out["off_table"][sel].sum())}
+            "grasp_drop": int(out["grasp_drop"][sel].sum()), "off_table": int(out["off_table"][sel].sum()),
+            **progress(out, sel)}
+
+
+def progress(out: dict, sel: np.ndarray) -> dict:
+    """Partial progress of the selected episodes: blocks sorted and lifted per episode (a weak policy's yardstick)."""
+    n_sorted, n_lifted = out["n_sorted"][sel], out["n_lifted"][sel]
+    mean = lambda x: float(x.mean()) if len(x) else float("nan")
+    return {"sorted_mean": mean(n_sorted), "lifted_mean": mean(n_lifted),
+            "any_sorted": mean(n_sorted >= 1), "two_sorted": mean(n_sorted >= 2)}
 
 
 def table(out: dict, fs: list[int]) -> list[dict]:
@@ -102,10 +111,11 @@ def table(out: dict, fs: list[int]) -> list[dict]:
 def print_table(rows: list[dict], demo: dict | None) -> None:
     """Success, time and failure breakdown per f, the demonstrator and the paper."""
     head = f"{'':>10} | {'success (95% CI)':>21} | {'time (s)':>13} | " + " | ".join(f"{k[:14]:>14}" for k in FAILS)
-    print(head)
+    print(head + " | sorted/episode")
     line = lambda name, r: print(f"{name:>10} | {100 * r['success']:5.1f} % [{100 * r['success_lo']:4.1f}, "
                                  f"{100 * r['success_hi']:5.1f}] | {r['time_mean_s']:5.1f} ± {r['time_std_s']:4.1f} | "
-                                 + " | ".join(f"{100 * r[k]:12.1f} %" for k in FAILS))
+                                 + " | ".join(f"{100 * r[k]:12.1f} %" for k in FAILS)
+                                 + f" | {r.get('sorted_mean', float('nan')):14.2f}")
     for r in rows:
         line(f"f={r['f']}", r)
     if demo:
@@ -161,10 +171,43 @@ def episode_rows(out: dict, dt: float) -> list[dict]:
     return rows
 
 
+def read_episodes(path: Path) -> tuple[dict, dict | None]:
+    """episodes.csv back into per-lane arrays (policy lanes, demonstrator lanes or None), as `write` saved them."""
+    import csv
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        raise ValueError(f"{path}: no episodes")
+    num = lambda v: {"True": True, "False": False}.get(v, None) if v in ("True", "False") else float(v)
+
+    def arrays(rs):
+        out = {k: np.array([num(r[k]) for r in rs]) for k in rs[0] if k not in ("f", "class")}
+        out["class"] = np.array([metrics.CLASSES.index(r["class"]) for r in rs])
+        return out
+    pol, demo = [r for r in rows if r["f"] != "expert"], [r for r in rows if r["f"] == "expert"]
+    out = arrays(pol) | {"f": np.array([int(r["f"]) for r in pol])}
+    return out, (arrays(demo) if demo else None)
+
+
+def retable(src: Path, outdir: Path) -> list[dict]:
+    """Rebuild table.csv and the plot from a saved episodes.csv (no simulation): new columns for old runs."""
+    out, demo_out = read_episodes(src / "episodes.csv")
+    fs = list(dict.fromkeys(out["f"].tolist()))
+    rows = table(out, fs)
+    demo = summarise(demo_out, np.ones(len(demo_out["class"]), bool)) if demo_out is not None else None
+    print_table(rows, demo)
+    demo_row = [{k: "expert" if k == "f" else demo.get(k, float("nan")) for k in rows[0]}] if demo else []
+    io.write_csv(outdir / "table.csv", rows + demo_row)
+    plot(rows, demo, outdir / "four_block.png")
+    return rows
+
+
 def parse():
     """Command-line arguments."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", required=True, help="four-block checkpoint (train_act.py's run dir or ckpt)")
+    p.add_argument("--policy", help="four-block checkpoint (train_act.py's run dir or ckpt)")
+    p.add_argument("--tables-from", type=Path, default=None,
+                   help="no simulation: rebuild table.csv and the plot in --out from DIR/episodes.csv")
     p.add_argument("--f", type=int, nargs="+", default=[0, PAPER["pte_f"]], help="f values (the first is the baseline)")
     p.add_argument("--sweep", type=int, nargs="*", default=[15, 17, 21, 23], help="more f values around the paper's")
     p.add_argument("--episodes", type=int, default=100, help="episodes per f (conditions in turn)")
@@ -180,7 +223,10 @@ def parse():
                    help="one video per f (default: the first two f; no values: no videos)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
     p.add_argument("--out", default="runs/four_block")
-    return p.parse_args()
+    args = p.parse_args()
+    if args.policy is None and args.tables_from is None:
+        p.error("--policy is required (or --tables-from DIR to re-tabulate a saved run)")
+    return args
 
 
 def device_batch(want: int, lanes: int) -> int:
@@ -213,6 +259,9 @@ def write(outdir: Path, config: dict, rows: list[dict], demo, out: dict, demo_ou
 
 def main():
     args = parse()
+    if args.tables_from is not None:
+        retable(args.tables_from, Path(args.out))
+        return print(f"wrote {args.out}/table.csv and four_block.png from {args.tables_from}/episodes.csv")
     fs, episodes, n_exp = sizes(args)
     batch = device_batch(args.batch, len(fs) * episodes)
     mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
