@@ -161,7 +161,8 @@ def plot(rows: list[dict], demo: dict | None, path: Path) -> None:
 def episode_rows(out: dict, dt: float) -> list[dict]:
     """One CSV row per episode."""
     keys = ("f", "episode", "condition", "success", "success_time", "stalled", "conflict", "grasp_drop",
-            "off_table", "colour_error", "blowup", "stall_s", "conflict_s", "drop_s", "wrong_s", "blowup_s",
+            "off_table", "colour_error", "ejected", "blowup", "stall_s", "conflict_s", "drop_s", "wrong_s",
+            "eject_s", "blowup_s",
             "last_progress_s",
             "n_lifted", "n_sorted", "n_wrong")
     rows = []

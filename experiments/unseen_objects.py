@@ -214,7 +214,7 @@ def write(outdir: Path, args, results: dict, rows: list[dict], walls: dict) -> N
             "condition": int(o["condition"][i]), "box": str(o["box_colour"][i]),
             "class": metrics.CLASSES[int(o["class"][i])], "stalled": bool(o["stalled"][i]),
             "grasp_drop": bool(o["grasp_drop"][i]), "off_table": bool(o["off_table"][i]),
-            "blowup": bool(o["blowup"][i])}
+            "ejected": bool(o["ejected"][i]), "blowup": bool(o["blowup"][i])}
            for o in results.values() for i in range(len(o["f"]))]
     io.write_csv(outdir / "episodes.csv", eps)
     plot(rows, outdir / "unseen_objects.png")
