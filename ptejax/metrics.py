@@ -10,11 +10,12 @@ ejected or dropped while grasping. `update` tracks, per step and per episode,
     conflict   both TCPs within `conflict_dist` of each other near the centre for `conflict_s`
     drop       a block in the air (above `lift_z`) that no gripper holds, outside the boxes, a
                block off the table (a knocked-off block counts as ejected), or an ejection
-    eject      a block faster than `blowup_speed` that was within `eject_dist` of a TCP one control
-               step before: squeezed out of closing fingers (the paper's "ejected while grasping")
+    eject      a block faster than `blowup_speed` that was within `eject_dist` of a TCP in the last
+               `eject_recent_s`: squeezed out of the fingers (the paper's "ejected while grasping")
     wrong      since when each block rests in the other colour's box
     blow-up    non-finite physics, or a block faster than `blowup_speed` (no arm, fall or throw here
-               comes near it) that no gripper just ejected: the simulator failed, whatever the policy did
+               comes near it), unless within `eject_window_s` of an ejection (the thrown block and what it
+               hits): the simulator failed, whatever the policy did
 
 and freezes with the env's own outcome (`state.done`). `classify` names a blow-up `sim_error`
 (the rest of the record is then not to be trusted), else the first failure in time when the
@@ -47,18 +48,19 @@ class MetricsConfig:
     conflict_s: float = 1.0  # ... for longer than this: the arms conflict
     box_margin: float = 0.01  # a box's footprint: its inner half width plus this
     blowup_speed: float = 3.0  # m/s; a block dropped from 0.3 m lands at 2.4 m/s, the TCP moves at <= 1 m/s
-    eject_dist: float = 0.08  # a block this close to a TCP one step before it is that fast was ejected ...
-    eject_window_s: float = 0.5  # ... and its speed is no blow-up for this long after (it flies, bounces)
+    eject_dist: float = 0.08  # a fast block this close to a TCP ...
+    eject_recent_s: float = 0.25  # ... this recently was ejected by it ...
+    eject_window_s: float = 0.5  # ... and fast blocks are no blow-up for this long after (it flies, hits, bounces)
 
     def __post_init__(self):
         if min(self.lift_z, self.hold_dist, self.stall_s, self.conflict_dist, self.conflict_s, self.blowup_speed,
-               self.eject_dist, self.eject_window_s) <= 0:
+               self.eject_dist, self.eject_recent_s, self.eject_window_s) <= 0:
             raise ValueError(f"{self}: thresholds must be > 0")
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=[
     "lifted_by", "best_sorted", "last_progress", "conflict_run", "stall_t", "conflict_t", "drop_t",
-    "grasp_drop", "off_table", "wrong_since", "near_tcp", "eject_t", "blowup_t", "frozen"], meta_fields=[])
+    "grasp_drop", "off_table", "wrong_since", "near_t", "eject_t", "blowup_t", "frozen"], meta_fields=[])
 @dataclasses.dataclass(frozen=True)
 class MetricsState:
     """Failure detectors of one episode; times are control steps (NEVER: not yet)."""
@@ -73,7 +75,7 @@ class MetricsState:
     grasp_drop: jax.Array  # (N,) bool: block i was in free air outside the boxes
     off_table: jax.Array  # (N,) bool: block i left the table
     wrong_since: jax.Array  # (N,) step since which block i rests in the wrong box
-    near_tcp: jax.Array  # (N,) bool: block i was within eject_dist of a TCP at the last update
+    near_t: jax.Array  # (N,) last step block i was within eject_dist of a TCP
     eject_t: jax.Array  # (N,) first step block i was ejected from a gripper
     blowup_t: jax.Array  # () first step of non-finite physics or an impossibly fast block
     frozen: jax.Array  # () bool: the env's outcome is final; no more updates
@@ -90,7 +92,7 @@ def init(n_blocks: int) -> MetricsState:
         lifted_by=jnp.zeros((n_blocks, 2), bool), best_sorted=zero, last_progress=zero, conflict_run=zero,
         stall_t=never, conflict_t=never, drop_t=never, grasp_drop=jnp.zeros(n_blocks, bool),
         off_table=jnp.zeros(n_blocks, bool), wrong_since=jnp.full(n_blocks, NEVER, jnp.int32),
-        near_tcp=jnp.zeros(n_blocks, bool), eject_t=jnp.full(n_blocks, NEVER, jnp.int32), blowup_t=never, frozen=jnp.array(False))
+        near_t=jnp.full(n_blocks, NEVER, jnp.int32), eject_t=jnp.full(n_blocks, NEVER, jnp.int32), blowup_t=never, frozen=jnp.array(False))
 
 
 def in_box(pos: jax.Array, margin: float) -> jax.Array:
@@ -123,14 +125,17 @@ def too_fast(mcfg: MetricsConfig, sys: env.Sys, data) -> tuple[jax.Array, jax.Ar
 
 
 def _ejections(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, data, pos: jax.Array, t, dt):
-    """New near_tcp, eject_t, this step's ejections (N,) and whether the physics blew up ()."""
+    """New near_t, eject_t, this step's ejections (N,) and whether the physics blew up ()."""
     tcp = data.site_xpos[jnp.array(sys.idx.tcp_site)]  # (2, 3)
     near = jnp.any(jnp.linalg.norm(pos[:, None, :] - tcp[None], axis=-1) < mcfg.eject_dist, axis=1)  # (N,)
+    near_t = jnp.where(near, t, m.near_t)
+    recent = (near_t < NEVER) & ((t - near_t) * dt <= mcfg.eject_recent_s)
     finite, fast = too_fast(mcfg, sys, data)
-    now = fast & m.near_tcp & finite & (m.eject_t == NEVER)
+    now = fast & recent & finite & (m.eject_t == NEVER)
     eject_t = jnp.where(now, t, m.eject_t)
-    excused = (eject_t < NEVER) & ((t - eject_t) * dt <= mcfg.eject_window_s)
-    return near, eject_t, now, ~finite | jnp.any(fast & ~excused)
+    latest = jnp.max(jnp.where(eject_t < NEVER, eject_t, -1))  # the last ejection, -1: none
+    excused = (latest >= 0) & ((t - latest) * dt <= mcfg.eject_window_s)
+    return near_t, eject_t, now, ~finite | (jnp.any(fast) & ~excused)
 
 
 def _first(t_old: jax.Array, now: jax.Array, t: jax.Array) -> jax.Array:
@@ -157,7 +162,7 @@ def _update(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, state: env.State
     grasp_drop, off_table = m.grasp_drop | free_air, m.off_table | off
     run = jnp.where(arms_conflict(mcfg, sys, state.data), m.conflict_run + 1, 0)
     dt = sys.cfg.ctrl_dt
-    near, eject_t, ejected, blown = _ejections(mcfg, sys, m, state.data, pos, t, dt)
+    near_t, eject_t, ejected, blown = _ejections(mcfg, sys, m, state.data, pos, t, dt)
     return m.replace(
         lifted_by=lifted_by, best_sorted=best, last_progress=last, conflict_run=run,
         stall_t=_first(m.stall_t, (t - last) * dt > mcfg.stall_s, t),
@@ -165,7 +170,7 @@ def _update(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, state: env.State
         drop_t=_first(m.drop_t, jnp.any(free_air | off | ejected), t),
         grasp_drop=grasp_drop | ejected, off_table=off_table,
         wrong_since=jnp.where(wrong, jnp.minimum(m.wrong_since, t), NEVER),
-        near_tcp=near, eject_t=eject_t, blowup_t=_first(m.blowup_t, blown, t))
+        near_t=near_t, eject_t=eject_t, blowup_t=_first(m.blowup_t, blown, t))
 
 
 def update(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, state: env.State) -> MetricsState:

@@ -92,11 +92,11 @@ def test_constructed_scene_flags(scenes):
 
 
 def test_ejection_from_a_gripper_is_a_drop_not_a_blowup(four_sys):
-    """A fast block that sat at a TCP one step before was squeezed out (a drop); elsewhere it is a blow-up."""
+    """A fast block that was just at a TCP was squeezed out (a drop), and what it hits too; elsewhere: a blow-up."""
     mcfg = metrics.MetricsConfig()
 
     @jax.jit
-    def two_steps(start, vel, nan):
+    def two_steps(start, vel, nan, hit=0.0):
         s0 = env.reset(four_sys, jax.random.PRNGKey(0), 0)
         tcp = s0.data.site_xpos[four_sys.idx.tcp_site[0]]
         rest = jnp.array([[-0.21, -0.075, 0.0126], [-0.075, 0.07, 0.0126], [0.075, -0.075, 0.0126]])
@@ -104,7 +104,8 @@ def test_ejection_from_a_gripper_is_a_drop_not_a_blowup(four_sys):
         s0 = env.set_blocks(four_sys, s0, pos0, jnp.zeros(4)).replace(t=jnp.int32(1))
         m1 = metrics.update(mcfg, four_sys, metrics.init(4), s0)
         pos1 = pos0.at[0].set(tcp + jnp.array([0.0, 0.2, 0.0]))  # 0.05 s later at 4 m/s
-        s1 = env.set_blocks(four_sys, s0, pos1, jnp.zeros(4), vel=jnp.zeros((4, 3)).at[0, 1].set(vel))
+        vel1 = jnp.zeros((4, 3)).at[0, 1].set(vel).at[3, 0].set(hit)  # hit: block 3 (far off) fast too
+        s1 = env.set_blocks(four_sys, s0, pos1, jnp.zeros(4), vel=vel1)
         s1 = s1.replace(t=jnp.int32(2), data=s1.data.replace(qvel=jnp.where(nan, jnp.nan, s1.data.qvel)))
         m2 = metrics.update(mcfg, four_sys, m1, s1)
         s2 = s1.replace(t=jnp.int32(3))  # still flying fast a step later
@@ -112,11 +113,13 @@ def test_ejection_from_a_gripper_is_a_drop_not_a_blowup(four_sys):
         return m1, m2, m3, rollout_metrics.record(four_sys, s2, m3)
 
     m1, m2, m3, rec = two_steps(True, 4.0, False)
-    assert bool(m1.near_tcp[0]) and not bool(m1.near_tcp[1:].any())
+    assert int(m1.near_t[0]) == 1 and bool((m1.near_t[1:] == NEVER).all())
     assert int(m2.eject_t[0]) == 2 and int(m2.drop_t) <= 2 and bool(m2.grasp_drop[0])
     assert int(m3.blowup_t) == NEVER and int(m3.eject_t[0]) == 2  # its flight is excused
     assert CLASSES[int(rec["class"])] == "dropped_while_grasping" and bool(rec["ejected"])
     assert float(rec["eject_s"]) == pytest.approx(2 * four_sys.cfg.ctrl_dt)
+    _, m2, _, rec = two_steps(True, 4.0, False, hit=4.0)  # the block it hits is part of the ejection
+    assert int(m2.eject_t[0]) == 2 and int(m2.eject_t[3]) == NEVER and int(m2.blowup_t) == NEVER
     _, m2, _, rec = two_steps(False, 4.0, False)  # nowhere near a gripper
     assert int(m2.blowup_t) == 2 and int(m2.eject_t[0]) == NEVER and CLASSES[int(rec["class"])] == "sim_error"
     _, m2, _, rec = two_steps(True, 0.5, False)  # slow: neither
