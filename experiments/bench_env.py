@@ -2,6 +2,7 @@
 
     python experiments/bench_env.py --batches 1024 4096 64 1 --task single
     python experiments/bench_env.py --breakdown 64 --steps 20      # bare physics vs the whole env.step
+    python experiments/bench_env.py --batches 4096 --iterations 2 --ls-iterations 4   # faster, other physics
 
 Each batch runs whole demonstrator episodes (so grasps and contacts happen) through
 `rollout.expert_episodes`, the same jitted program `eval_expert.py` and `collect_demos.py`
@@ -77,9 +78,11 @@ def main():
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--breakdown", type=int, default=0, metavar="B",
                    help="instead: bare physics vs the whole env.step at batch B (where the time goes)")
+    p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
+    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()
-    sys = env.make(env.EnvConfig(task=args.task))
+    sys = env.make(env.EnvConfig(task=args.task, solver_iterations=args.iterations, ls_iterations=args.ls_iterations))
     steps = args.steps or sys.cfg.max_steps
     if args.breakdown:
         r = breakdown(sys, args.breakdown, args.steps or 20)

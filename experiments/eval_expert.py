@@ -19,9 +19,9 @@ import numpy as np
 from ptejax import env, expert, io, rollout
 
 
-def evaluate(task: str, per_condition: int, seed: int) -> dict:
+def evaluate(task: str, per_condition: int, seed: int, iterations=None, ls_iterations=None) -> dict:
     """Run per_condition episodes of each condition; return a summary table."""
-    sys = env.make(env.EnvConfig(task=task))
+    sys = env.make(env.EnvConfig(task=task, solver_iterations=iterations, ls_iterations=ls_iterations))
     n = 4 * per_condition
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     conds = jnp.arange(n) % 4
@@ -84,9 +84,12 @@ def main():
     p.add_argument("--tasks", nargs="+", default=["single", "four"], choices=sorted(env.TASKS))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--merge", nargs="+", default=None, help="pool these expert_eval.json files instead")
+    p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
+    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
     p.add_argument("--out", default="runs/expert")
     args = p.parse_args()
-    results = merge(args.merge) if args.merge else [evaluate(t, args.episodes, args.seed) for t in args.tasks]
+    results = merge(args.merge) if args.merge else [evaluate(t, args.episodes, args.seed, args.iterations, args.ls_iterations)
+                                                            for t in args.tasks]
     for r in results:
         print(f"{r['task']:7s} success {100 * r['success']:.1f}% over {r['episodes']} episodes, "
               f"mean time {r['mean_time_s']} s (± {r['std_time_s']})")

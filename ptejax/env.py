@@ -21,7 +21,7 @@ from ptejax.control import ACTION_DIM, ACTION_LAYOUT, ControlConfig
 
 TASKS = {"single": 1, "four": 4}
 CONDITIONS = ("basic", "swapped", "lights_off", "both")
-FAILURES = ("none", "dropped", "wrong_box", "timeout")
+FAILURES = ("none", "dropped", "wrong_box", "timeout", "sim_error")
 YELLOW, BLUE = 0, 1
 BLOCK_FEATURES = 6  # per block in obs["state"]: pos (3), cos 2yaw, sin 2yaw, is_blue
 
@@ -36,6 +36,8 @@ class EnvConfig:
     image_hw: tuple[int, int] | None = None  # per-eye (H, W) of obs["images"]; None: state only
     control: ControlConfig = ControlConfig()
     home_height: float = 0.20  # TCP height of the rest pose (m)
+    solver_iterations: int | None = None  # None: the scene's (5 Newton iterations); fewer is faster ...
+    ls_iterations: int | None = None  # ... (None: 8 line-search steps), but not the physics our data saw
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -47,6 +49,10 @@ class EnvConfig:
             raise ValueError(f"ctrl_hz={self.ctrl_hz}: 1/ctrl_hz must be a multiple of the 5 ms physics step")
         if self.max_seconds is not None and self.max_seconds <= 0:
             raise ValueError(f"max_seconds={self.max_seconds}: must be > 0")
+        for name in ("solver_iterations", "ls_iterations"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int) and 1 <= v <= 100):
+                raise ValueError(f"{name}={v!r}: allowed None (the scene's) or an int in [1, 100]")
         if self.image_hw is not None and (len(self.image_hw) != 2 or min(self.image_hw) < 4):
             raise ValueError(f"image_hw={self.image_hw}: expected (H, W) with H, W >= 4")
 
@@ -87,7 +93,7 @@ class Sys:
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=[
     "data", "q_ref", "finger_ref", "target", "t", "block_color", "swapped", "lights_off",
-    "sorted", "wrong", "dropped", "success", "done", "success_time", "failure", "bad_action",
+    "sorted", "wrong", "dropped", "success", "done", "success_time", "failure", "bad_action", "sim_error",
     "obs"], meta_fields=[])
 @dataclasses.dataclass(frozen=True)
 class State:
@@ -109,6 +115,7 @@ class State:
     success_time: jax.Array  # () seconds to success (inf until then)
     failure: jax.Array  # () index into FAILURES
     bad_action: jax.Array  # () bool: a non-finite action was received (and replaced)
+    sim_error: jax.Array  # () bool: the physics went non-finite (the last finite state was kept)
     obs: dict
 
     def replace(self, **kw) -> "State":
@@ -149,6 +156,10 @@ def _home_qpos(model: mujoco.MjModel, idx: scene.Index, height: float) -> np.nda
 def make(cfg: EnvConfig = EnvConfig()) -> Sys:
     """Compile the scene for cfg.task and put it on the device."""
     model = scene.build(cfg.n_blocks)
+    if cfg.solver_iterations is not None:
+        model.opt.iterations = cfg.solver_iterations
+    if cfg.ls_iterations is not None:
+        model.opt.ls_iterations = cfg.ls_iterations
     idx = scene.index(model)
     home = _home_qpos(model, idx, cfg.home_height)
     from ptejax import render
@@ -228,7 +239,7 @@ def reset(sys: Sys, key: jax.Array, condition: Any = None) -> State:
         target=jnp.zeros(ACTION_DIM, jnp.float32), t=jnp.zeros((), jnp.int32), block_color=color,
         swapped=swapped, lights_off=lights_off, sorted=false_n, wrong=false_n, dropped=false_n,
         success=jnp.array(False), done=jnp.array(False), success_time=jnp.array(jnp.inf, jnp.float32),
-        failure=jnp.zeros((), jnp.int32), bad_action=jnp.array(False), obs={})
+        failure=jnp.zeros((), jnp.int32), bad_action=jnp.array(False), sim_error=jnp.array(False), obs={})
     state = state.replace(target=tcp_pose(sys, state))
     return state.replace(obs=observe(sys, state))
 
@@ -338,9 +349,12 @@ def physics(sys: Sys, state: State, target: jax.Array) -> State:
     """Advance one control period towards the (sanitised) target pose."""
     pos_t, rot_t, grip_t = control.split_pose(target)
     body = functools.partial(_substep, sys, pos_t, rot_t, grip_t)
-    (data, q_ref, finger_ref), _ = jax.lax.scan(body, (state.data, state.q_ref, state.finger_ref), None,
-                                                length=sys.cfg.substeps)
-    return state.replace(data=data, q_ref=q_ref, finger_ref=finger_ref, t=state.t + 1)
+    old = (state.data, state.q_ref, state.finger_ref)
+    new, _ = jax.lax.scan(body, old, None, length=sys.cfg.substeps)
+    ok = jnp.all(jnp.isfinite(new[0].qpos)) & jnp.all(jnp.isfinite(new[0].qvel))
+    data, q_ref, finger_ref = jax.tree.map(lambda a, b: jnp.where(ok, b, a), old, new)  # a solver blow-up stays out
+    return state.replace(data=data, q_ref=q_ref, finger_ref=finger_ref, t=state.t + 1,
+                         sim_error=state.sim_error | ~ok)
 
 
 def step(sys: Sys, state: State, action: jax.Array) -> State:
@@ -379,8 +393,9 @@ def update_metrics(sys: Sys, state: State) -> State:
     srt, wrong, dropped = block_status(sys, state)
     success = jnp.all(srt)
     timeout = state.t >= sys.cfg.max_steps
-    done_now = success | jnp.any(dropped) | jnp.all(srt | wrong) | timeout
-    failure = jnp.where(success, 0, jnp.where(jnp.any(dropped), 1, jnp.where(jnp.any(wrong), 2, 3)))
+    done_now = success | jnp.any(dropped) | jnp.all(srt | wrong) | timeout | state.sim_error
+    failure = jnp.where(success, 0, jnp.where(state.sim_error, 4, jnp.where(jnp.any(dropped), 1,
+                                                                            jnp.where(jnp.any(wrong), 2, 3))))
     keep = state.done  # outcome frozen at the first done
     pick = lambda old, new: jnp.where(keep, old, new)
     return state.replace(

@@ -163,6 +163,7 @@ def _update(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, state: env.State
     run = jnp.where(arms_conflict(mcfg, sys, state.data), m.conflict_run + 1, 0)
     dt = sys.cfg.ctrl_dt
     near_t, eject_t, ejected, blown = _ejections(mcfg, sys, m, state.data, pos, t, dt)
+    blown = blown | state.sim_error  # env.physics kept the last finite state
     return m.replace(
         lifted_by=lifted_by, best_sorted=best, last_progress=last, conflict_run=run,
         stall_t=_first(m.stall_t, (t - last) * dt > mcfg.stall_s, t),

@@ -91,6 +91,33 @@ def test_bad_config_raises():
         env.reset(env.make(env.EnvConfig()), jax.random.PRNGKey(0), condition=7)
     with pytest.raises(ValueError, match="key"):
         env.reset(env.make(env.EnvConfig()), None)
+    with pytest.raises(ValueError, match=r"solver_iterations=0: allowed None .* \[1, 100\]"):
+        env.EnvConfig(solver_iterations=0)
+    with pytest.raises(ValueError, match="ls_iterations=2.5"):
+        env.EnvConfig(ls_iterations=2.5)
+
+
+def test_a_physics_blowup_is_kept_out_and_flagged(single_sys):
+    """A block thrown at 1e20 m/s makes the solver's state non-finite: the env keeps the last finite one and ends."""
+    s = env.reset(single_sys, jax.random.PRNGKey(0), 0)
+    pos, yaw = env.block_poses(single_sys, s.data)
+    s = env.set_blocks(single_sys, s, pos, yaw, vel=jnp.array([[1e20, 0.0, 0.0]]))
+    two = jax.jit(lambda s: (lambda a: (a, env.step(single_sys, a, a.target)))(env.step(single_sys, s, s.target)))
+    s1, s2 = two(s)
+    for st in (s1, s2):
+        assert bool(st.sim_error) and bool(st.done) and env.FAILURES[int(st.failure)] == "sim_error"
+        assert bool(jnp.all(jnp.isfinite(st.data.qpos))) and bool(jnp.all(jnp.isfinite(st.data.qvel)))
+        assert bool(jnp.all(jnp.isfinite(st.obs["state"]))) and not bool(st.success)
+    np.testing.assert_array_equal(np.asarray(s1.data.qpos), np.asarray(s.data.qpos))  # the last finite state
+    assert int(s2.t) == 2
+
+
+def test_solver_iterations_reach_the_model():
+    """The physics-speed knobs override the scene's solver settings; None keeps them."""
+    default = env.make(env.EnvConfig()).model.opt
+    fast = env.make(env.EnvConfig(solver_iterations=2, ls_iterations=4)).model.opt
+    assert (default.iterations, default.ls_iterations) == (5, 8)
+    assert (fast.iterations, fast.ls_iterations) == (2, 4)
 
 
 def test_random_actions_never_nan(single_sys):
