@@ -92,7 +92,8 @@ def init(n_blocks: int) -> MetricsState:
         lifted_by=jnp.zeros((n_blocks, 2), bool), best_sorted=zero, last_progress=zero, conflict_run=zero,
         stall_t=never, conflict_t=never, drop_t=never, grasp_drop=jnp.zeros(n_blocks, bool),
         off_table=jnp.zeros(n_blocks, bool), wrong_since=jnp.full(n_blocks, NEVER, jnp.int32),
-        near_t=jnp.full(n_blocks, NEVER, jnp.int32), eject_t=jnp.full(n_blocks, NEVER, jnp.int32), blowup_t=never, frozen=jnp.array(False))
+        near_t=jnp.full(n_blocks, NEVER, jnp.int32), eject_t=jnp.full(n_blocks, NEVER, jnp.int32),
+        blowup_t=never, frozen=jnp.array(False))
 
 
 def in_box(pos: jax.Array, margin: float) -> jax.Array:
