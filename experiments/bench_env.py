@@ -13,6 +13,7 @@ timed apart; each row prints as soon as it is measured.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -80,9 +81,12 @@ def main():
                    help="instead: bare physics vs the whole env.step at batch B (where the time goes)")
     p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
     p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
+    p.add_argument("--max-geom-pairs", type=int, default=None, help="MJX broadphase: the k nearest pairs (default all)")
+    p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (the same physics)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()
-    sys = env.make(env.EnvConfig(task=args.task, solver_iterations=args.iterations, ls_iterations=args.ls_iterations))
+    sys = env.make(env.EnvConfig(task=args.task, solver_iterations=args.iterations, ls_iterations=args.ls_iterations,
+                                 substep_unroll=args.unroll, max_geom_pairs=args.max_geom_pairs))
     steps = args.steps or sys.cfg.max_steps
     if args.breakdown:
         r = breakdown(sys, args.breakdown, args.steps or 20)
@@ -90,11 +94,11 @@ def main():
         return io.write_json(Path(args.out), {"config": vars(args), "breakdown": r})
     print(f"{'task':7s} {'batch':>6s} {'ctrl steps/s':>13s} {'physics/s':>11s} {'compile s':>9s} "
           f"{'slots':>6s} {'active':>6s}   ({jax.devices()[0].device_kind}, {steps} steps)", flush=True)
-    rows = []
+    rows, extra = [], {"xla_flags": os.environ.get("XLA_FLAGS", "")}
     for b in args.batches:
         rows.append(bench(sys, b, steps, args.repeats))
         print(row_text(rows[-1]), flush=True)
-        io.write_json(Path(args.out), {"config": vars(args) | {"steps": steps}, "rows": rows})
+        io.write_json(Path(args.out), {"config": vars(args) | {"steps": steps} | extra, "rows": rows})
 
 
 if __name__ == "__main__":

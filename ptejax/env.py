@@ -38,6 +38,8 @@ class EnvConfig:
     home_height: float = 0.20  # TCP height of the rest pose (m)
     solver_iterations: int | None = None  # None: the scene's (5 Newton iterations); fewer is faster ...
     ls_iterations: int | None = None  # ... (None: 8 line-search steps), but not the physics our data saw
+    max_geom_pairs: int | None = None  # MJX broadphase: collide only the k nearest pairs (None: all)
+    substep_unroll: int = 1  # unroll of the substep scan: the same physics, a different GPU program
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -53,6 +55,10 @@ class EnvConfig:
             v = getattr(self, name)
             if v is not None and not (isinstance(v, int) and 1 <= v <= 100):
                 raise ValueError(f"{name}={v!r}: allowed None (the scene's) or an int in [1, 100]")
+        if self.max_geom_pairs is not None and not (isinstance(self.max_geom_pairs, int) and self.max_geom_pairs >= 1):
+            raise ValueError(f"max_geom_pairs={self.max_geom_pairs!r}: allowed None (all pairs) or an int >= 1")
+        if not (isinstance(self.substep_unroll, int) and 1 <= self.substep_unroll <= self.substeps):
+            raise ValueError(f"substep_unroll={self.substep_unroll!r}: allowed an int in [1, {self.substeps}]")
         if self.image_hw is not None and (len(self.image_hw) != 2 or min(self.image_hw) < 4):
             raise ValueError(f"image_hw={self.image_hw}: expected (H, W) with H, W >= 4")
 
@@ -155,7 +161,7 @@ def _home_qpos(model: mujoco.MjModel, idx: scene.Index, height: float) -> np.nda
 @functools.lru_cache(maxsize=None)
 def make(cfg: EnvConfig = EnvConfig()) -> Sys:
     """Compile the scene for cfg.task and put it on the device."""
-    model = scene.build(cfg.n_blocks)
+    model = scene.build(cfg.n_blocks, max_geom_pairs=cfg.max_geom_pairs)
     if cfg.solver_iterations is not None:
         model.opt.iterations = cfg.solver_iterations
     if cfg.ls_iterations is not None:
@@ -350,7 +356,7 @@ def physics(sys: Sys, state: State, target: jax.Array) -> State:
     pos_t, rot_t, grip_t = control.split_pose(target)
     body = functools.partial(_substep, sys, pos_t, rot_t, grip_t)
     old = (state.data, state.q_ref, state.finger_ref)
-    new, _ = jax.lax.scan(body, old, None, length=sys.cfg.substeps)
+    new, _ = jax.lax.scan(body, old, None, length=sys.cfg.substeps, unroll=sys.cfg.substep_unroll)
     ok = jnp.all(jnp.isfinite(new[0].qpos)) & jnp.all(jnp.isfinite(new[0].qvel))
     data, q_ref, finger_ref = jax.tree.map(lambda a, b: jnp.where(ok, b, a), old, new)  # a solver blow-up stays out
     return state.replace(data=data, q_ref=q_ref, finger_ref=finger_ref, t=state.t + 1,

@@ -89,8 +89,13 @@ def _add_pairs(spec: mujoco.MjSpec, n_blocks: int) -> None:
 
 
 @functools.lru_cache(maxsize=None)
-def build(n_blocks: int, shapes: tuple[BlockShape, ...] | None = None) -> mujoco.MjModel:
-    """Compile the scene with `n_blocks` blocks (default shape: the 2-stud brick)."""
+def build(n_blocks: int, shapes: tuple[BlockShape, ...] | None = None,
+          max_geom_pairs: int | None = None) -> mujoco.MjModel:
+    """Compile the scene with `n_blocks` blocks (default shape: the 2-stud brick).
+
+    max_geom_pairs: MJX's broadphase, the k contact pairs with the nearest bounding spheres are
+    collided each step (None: all). Exact while no more than k pairs' bounding spheres overlap.
+    """
     if not 1 <= n_blocks <= 8:
         raise ValueError(f"n_blocks={n_blocks}: allowed 1..8")
     shapes = shapes or (TWO_STUD,) * n_blocks
@@ -100,6 +105,8 @@ def build(n_blocks: int, shapes: tuple[BlockShape, ...] | None = None) -> mujoco
     for i, shape in enumerate(shapes):
         _add_block(spec, i, shape)
     _add_pairs(spec, n_blocks)
+    if max_geom_pairs is not None:
+        spec.add_numeric(name="max_geom_pairs", data=[max_geom_pairs])
     return spec.compile()
 
 

@@ -1,0 +1,162 @@
+"""Where a batched env step spends its device time: a JAX profiler trace, summed by source file.
+
+    python experiments/profile_env.py --batch 4096 --steps 50 --out runs/profile_env
+
+Runs the same jitted demonstrator episodes as bench_env.py (so grasps and contacts happen), traces one
+warm call, and sums the device time of every kernel by the source file of its HLO op (collision_*.py,
+solver.py, smooth.py, constraint.py, ptejax's control.py, ...), by op, and the host<->device copies.
+The busy fraction (union of kernel time / wall time) says whether the card is working or waiting:
+a low one means launch or synchronisation overhead (e.g. a while loop's predicate read back each
+iteration), not arithmetic. Writes profile.json; the raw trace stays under --out/trace.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import os
+import re
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ptejax import env, expert, io, rollout
+
+_META = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = .*?metadata=\{([^}]*)\}")
+
+
+def _table(hlo_text: str, title: str) -> dict[int, str]:
+    """One of the compiled module's tables (FileNames, FileLocations, StackFrames): id -> text."""
+    i = hlo_text.find("\n" + title + "\n")
+    out = {}
+    for line in hlo_text[i + len(title) + 2:].splitlines() if i >= 0 else []:
+        head, _, rest = line.partition(" ")
+        if not head.isdigit():
+            break
+        out[int(head)] = rest
+    return out
+
+
+def hlo_sources(hlo_text: str) -> dict[str, tuple[str, str]]:
+    """HLO instruction name -> (innermost source file basename, op_name) from the compiled module's metadata."""
+    files = {k: os.path.basename(v.strip('"')) for k, v in _table(hlo_text, "FileNames").items()}
+    field = lambda text, name: int(re.search(name + r"=(\d+)", text).group(1))
+    loc_file = {k: files.get(field(v, "file_name_id"), "?") for k, v in _table(hlo_text, "FileLocations").items()}
+    frame_file = {k: loc_file.get(field(v, "file_location_id"), "?") for k, v in _table(hlo_text, "StackFrames").items()}
+    out = {}
+    for line in hlo_text.splitlines():
+        m = _META.match(line)
+        if m:
+            op = re.search(r'op_name="([^"]*)"', m.group(2))
+            frame = re.search(r"stack_frame_id=(\d+)", m.group(2))
+            src = re.search(r'source_file="([^"]*)"', m.group(2))
+            src = os.path.basename(src.group(1)) if src else frame_file.get(int(frame.group(1)), "?") if frame else "?"
+            out[m.group(1)] = (src, op.group(1) if op else "?")
+    return out
+
+
+def category(src: str, op_name: str) -> str:
+    """A readable bucket: the source file, with MJX's solver loop and our own code told apart."""
+    if src.startswith("collision"):
+        return "mjx collision"
+    if src in ("solver.py", "constraint.py", "smooth.py", "forward.py", "passive.py", "sensor.py"):
+        return f"mjx {src[:-3]}"
+    return src[:-3] if src.endswith(".py") else src
+
+
+def device_events(xplane: str) -> list:
+    """(name, start_ns, dur_ns, stats) of every kernel on the GPU's streams (on a CPU: XLA's thunks)."""
+    from jax._src.lib import _profile_data
+    planes = list(_profile_data.ProfileData.from_file(xplane).planes)
+    gpu = [(p, "Stream") for p in planes if p.name.startswith("/device:GPU")]
+    for plane, prefix in gpu or [(p, "tf_XLA") for p in planes if p.name == "/host:CPU"]:
+        lines = [ln for ln in plane.lines if ln.name.startswith(prefix)]
+        evs = [(e.name, e.start_ns, e.duration_ns, dict(e.stats)) for ln in lines for e in ln.events]
+        if gpu:
+            return evs
+        return [e for e in evs if "hlo_op" in e[3]]
+    return []
+
+
+def busy_ns(intervals: list[tuple[float, float]]) -> float:
+    """Length of the union of [start, end) intervals."""
+    total, end = 0.0, -np.inf
+    for s, e in sorted(intervals):
+        if e > end:
+            total += e - max(s, end)
+            end = e
+    return total
+
+
+def summarize(events, sources: dict, wall_s: float, ctrl_steps: int) -> dict:
+    """Sum kernel time by category and op; count copies."""
+    by_cat, by_op, n_by_cat = collections.Counter(), collections.Counter(), collections.Counter()
+    copies = collections.Counter()
+    intervals, n = [], 0
+    for name, start, dur, stats in events:
+        intervals.append((start, start + dur))
+        if "memcpy" in name.lower() or "memset" in name.lower():
+            copies[name.split(" ")[0]] += 1
+            by_cat["copies"] += dur
+            continue
+        op = str(stats.get("hlo_op", name))
+        if op.split(".")[0] in ("while", "conditional", "call"):  # CPU thunks that contain others
+            continue
+        n += 1
+        src, op_name = sources.get(op, ("?", "?"))
+        cat = category(src, op_name)
+        by_cat[cat] += dur
+        n_by_cat[cat] += 1
+        by_op[f"{op} [{cat}]"] += dur
+    kernel_ns = sum(by_cat.values())
+    per_step = lambda ns: ns / 1e3 / ctrl_steps  # us per batched control step
+    return {"wall_s": wall_s, "ctrl_steps": ctrl_steps, "wall_us_per_ctrl_step": wall_s * 1e6 / ctrl_steps,
+            "kernels": n, "kernels_per_ctrl_step": n / ctrl_steps,
+            "busy_fraction": busy_ns(intervals) / 1e9 / wall_s, "kernel_s": kernel_ns / 1e9,
+            "copies": dict(copies), "copies_per_ctrl_step": sum(copies.values()) / ctrl_steps,
+            "by_category_us_per_ctrl_step": {k: per_step(v) for k, v in by_cat.most_common()},
+            "kernels_by_category_per_ctrl_step": {k: v / ctrl_steps for k, v in n_by_cat.most_common()},
+            "top_ops_us_per_ctrl_step": {k: per_step(v) for k, v in by_op.most_common(40)}}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batch", type=int, default=4096)
+    p.add_argument("--steps", type=int, default=50, help="control steps from reset (the trace grows with it)")
+    p.add_argument("--task", default="single", choices=sorted(env.TASKS))
+    p.add_argument("--max-geom-pairs", type=int, default=None, help="MJX broadphase: the k nearest pairs (default all)")
+    p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (EnvConfig.substep_unroll)")
+    p.add_argument("--no-trace", action="store_true", help="only time it (a long trace takes a while to parse)")
+    p.add_argument("--out", default="runs/profile_env")
+    args = p.parse_args()
+    out = Path(args.out)
+    sys = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, max_geom_pairs=args.max_geom_pairs))
+    keys = jax.random.split(jax.random.PRNGKey(0), args.batch)
+    conds = jnp.arange(args.batch) % len(env.CONDITIONS)
+    ecfg = expert.ExpertConfig.for_task(args.task)
+    run = lambda: rollout.expert_episodes(sys, keys, conds, args.steps, ecfg)[0]
+    jax.block_until_ready(run())  # compile
+    hlo = rollout.expert_episodes.lower(sys, keys, conds, args.steps, ecfg).compile().as_text()
+    t0 = time.perf_counter()
+    jax.block_until_ready(run())
+    untraced = time.perf_counter() - t0
+    summary = {"untraced_s": untraced, "ctrl_steps_per_s_untraced": args.batch * args.steps / untraced,
+               "device": jax.devices()[0].device_kind, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    if args.no_trace:
+        print(summary)
+        return io.write_json(out / "profile.json", {"config": vars(args), "profile": summary})
+    with jax.profiler.trace(str(out / "trace")):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run())
+        wall = time.perf_counter() - t0
+    xplane = sorted(glob.glob(str(out / "trace" / "**" / "*.xplane.pb"), recursive=True))[-1]
+    summary |= summarize(device_events(xplane), hlo_sources(hlo), wall, args.steps)
+    io.write_json(out / "profile.json", {"config": vars(args), "profile": summary})
+    print({k: v for k, v in summary.items() if not k.startswith("top_ops")})
+
+
+if __name__ == "__main__":
+    main()
