@@ -5,7 +5,7 @@
 #   VARIANTS="base cmdbuf mgp8" bash experiments/gpu_perf.sh
 set -u
 OUT=${OUT:-runs/gpu_perf}; R=runs/gpu_perf; B=${B:-4096}; STEPS=${STEPS:-200}
-VARIANTS=${VARIANTS:-base cmdbuf triton mgp8 unroll10 b8192 all}; TRACE=${TRACE:-base cmdbuf}
+VARIANTS=${VARIANTS:-base cmdbuf nscan mgp8 triton b8192 all}; TRACE=${TRACE:-base cmdbuf}
 source experiments/gpu_lib.sh
 CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; TRITON="--xla_gpu_triton_gemm_any=true"
 for v in $VARIANTS; do
@@ -14,6 +14,7 @@ for v in $VARIANTS; do
     base) ;;
     cmdbuf) flags=$CMDBUF ;;
     triton) flags=$TRITON ;;
+    nscan) args="$args --newton-scan" ;;
     mgp*) args="$args --max-geom-pairs ${v#mgp}" ;;
     unroll*) args="$args --unroll ${v#unroll}" ;;
     b*) args="--batch ${v#b}" ;;

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import glob
 import os
 import re
 import time
+import types
 from pathlib import Path
 
 import jax
@@ -122,6 +124,30 @@ def summarize(events, sources: dict, wall_s: float, ctrl_steps: int) -> dict:
             "top_ops_us_per_ctrl_step": {k: per_step(v) for k, v in by_op.most_common(40)}}
 
 
+@contextlib.contextmanager
+def newton_as_scan(iterations: int):
+    """While tracing, run MJX's Newton loop as a scan of `iterations` masked steps.
+
+    The result is the same (a finished lane stops changing, as under a batched while_loop); what
+    goes is the loop predicate that the GPU hands back to the host on every iteration.
+    """
+    from mujoco.mjx._src import solver
+
+    def while_loop(cond, body, init):
+        step = lambda c, _: (jax.lax.cond(cond(c), body, lambda x: x, c), None)
+        return jax.lax.scan(step, init, None, length=iterations)[0]
+
+    lax = types.SimpleNamespace(**{k: getattr(jax.lax, k) for k in dir(jax.lax) if not k.startswith("__")})
+    lax.while_loop = while_loop
+    old = solver.jax
+    solver.jax = types.SimpleNamespace(**{k: getattr(jax, k) for k in dir(jax) if not k.startswith("__")}, )
+    solver.jax.lax = lax
+    try:
+        yield
+    finally:
+        solver.jax = old
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--batch", type=int, default=4096)
@@ -129,6 +155,7 @@ def main():
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
     p.add_argument("--max-geom-pairs", type=int, default=None, help="MJX broadphase: the k nearest pairs (default all)")
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (EnvConfig.substep_unroll)")
+    p.add_argument("--newton-scan", action="store_true", help="MJX's Newton loop as a fixed-length scan")
     p.add_argument("--no-trace", action="store_true", help="only time it (a long trace takes a while to parse)")
     p.add_argument("--out", default="runs/profile_env")
     args = p.parse_args()
@@ -138,13 +165,18 @@ def main():
     conds = jnp.arange(args.batch) % len(env.CONDITIONS)
     ecfg = expert.ExpertConfig.for_task(args.task)
     run = lambda: rollout.expert_episodes(sys, keys, conds, args.steps, ecfg)[0]
-    jax.block_until_ready(run())  # compile
-    hlo = rollout.expert_episodes.lower(sys, keys, conds, args.steps, ecfg).compile().as_text()
+    with newton_as_scan(int(sys.model.opt.iterations)) if args.newton_scan else contextlib.nullcontext():
+        jax.block_until_ready(run())  # compile (and trace: the patch is needed only here)
+    with newton_as_scan(int(sys.model.opt.iterations)) if args.newton_scan else contextlib.nullcontext():
+        hlo = rollout.expert_episodes.lower(sys, keys, conds, args.steps, ecfg).compile().as_text()
     t0 = time.perf_counter()
-    jax.block_until_ready(run())
+    final = jax.block_until_ready(run())
     untraced = time.perf_counter() - t0
+    qpos = np.asarray(final.data.qpos, np.float64)
     summary = {"untraced_s": untraced, "ctrl_steps_per_s_untraced": args.batch * args.steps / untraced,
-               "device": jax.devices()[0].device_kind, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+               "device": jax.devices()[0].device_kind, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+               "success": float(np.mean(np.asarray(final.success))), "qpos_checksum": float(np.abs(qpos).sum()),
+               "block_z_mean": float(qpos[:, np.array(sys.idx.block_qpos) + 2].mean())}
     if args.no_trace:
         print(summary)
         return io.write_json(out / "profile.json", {"config": vars(args), "profile": summary})
