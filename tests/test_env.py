@@ -95,6 +95,10 @@ def test_bad_config_raises():
         env.EnvConfig(solver_iterations=0)
     with pytest.raises(ValueError, match="ls_iterations=2.5"):
         env.EnvConfig(ls_iterations=2.5)
+    with pytest.raises(ValueError, match=r"max_geom_pairs=0: allowed None \(all pairs\) or an int >= 1"):
+        env.EnvConfig(max_geom_pairs=0)
+    with pytest.raises(ValueError, match=r"substep_unroll=11: allowed an int in \[1, 10\]"):
+        env.EnvConfig(substep_unroll=11)
 
 
 def test_a_physics_blowup_is_kept_out_and_flagged(single_sys):
@@ -118,6 +122,26 @@ def test_solver_iterations_reach_the_model():
     fast = env.make(env.EnvConfig(solver_iterations=2, ls_iterations=4)).model.opt
     assert (default.iterations, default.ls_iterations) == (5, 8)
     assert (fast.iterations, fast.ls_iterations) == (2, 4)
+
+
+def test_broadphase_keeps_every_touching_pair(single_sys):
+    """max_geom_pairs=k collides the k pairs with the nearest bounding spheres: 4k contact slots, and the
+    same touching contacts as all 13 pairs while at most k spheres overlap; k=1 keeps only the table."""
+    hx, _, hz = scene.TWO_STUD.half
+    pos = jnp.array([[scene.BOX_X + scene.BOX_INNER_HALF - hx + 0.001, 0.0, hz - 0.001]])  # into wall and table
+    def touching(sys):
+        s = env.reset(sys, jax.random.PRNGKey(0), 0)
+        c = jax.jit(lambda s: env.set_blocks(sys, s, pos, jnp.zeros(1)))(s).data._impl.contact
+        hit = np.asarray(c.dist) < 0
+        return c.dist.shape[0], sorted(zip(np.asarray(c.geom)[hit].tolist(), np.round(np.asarray(c.dist)[hit], 6)))
+    slots, every = touching(single_sys)
+    slots8, culled = touching(env.make(env.EnvConfig(max_geom_pairs=8)))
+    slots1, table_only = touching(env.make(env.EnvConfig(max_geom_pairs=1)))
+    assert (slots, slots8, slots1) == (52, 32, 4)
+    wall = scene.build(1).geom("box_r_w0").id
+    geoms = lambda cs: {g for pair, _ in cs for g in pair}
+    assert len(every) > 4 and wall in geoms(every) and culled == every  # the table's 4 and the wall's
+    assert len(table_only) == 4 and wall not in geoms(table_only) and all(c in every for c in table_only)
 
 
 def test_random_actions_never_nan(single_sys):
