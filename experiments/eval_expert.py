@@ -19,9 +19,11 @@ import numpy as np
 from ptejax import env, expert, io, rollout
 
 
-def evaluate(task: str, per_condition: int, seed: int, iterations=None, ls_iterations=None) -> dict:
+def evaluate(task: str, per_condition: int, seed: int, iterations=None, ls_iterations=None,
+             max_geom_pairs=None) -> dict:
     """Run per_condition episodes of each condition; return a summary table."""
-    sys = env.make(env.EnvConfig(task=task, solver_iterations=iterations, ls_iterations=ls_iterations))
+    sys = env.make(env.EnvConfig(task=task, solver_iterations=iterations, ls_iterations=ls_iterations,
+                                 max_geom_pairs=max_geom_pairs))
     n = 4 * per_condition
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     conds = jnp.arange(n) % 4
@@ -86,9 +88,11 @@ def main():
     p.add_argument("--merge", nargs="+", default=None, help="pool these expert_eval.json files instead")
     p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
     p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
+    p.add_argument("--max-geom-pairs", type=int, default=None, help="MJX broadphase: the k nearest pairs (default all)")
     p.add_argument("--out", default="runs/expert")
     args = p.parse_args()
-    results = merge(args.merge) if args.merge else [evaluate(t, args.episodes, args.seed, args.iterations, args.ls_iterations)
+    results = merge(args.merge) if args.merge else [evaluate(t, args.episodes, args.seed, args.iterations, args.ls_iterations,
+                                                                         args.max_geom_pairs)
                                                             for t in args.tasks]
     for r in results:
         print(f"{r['task']:7s} success {100 * r['success']:.1f}% over {r['episodes']} episodes, "
