@@ -1,0 +1,17 @@
+"""Demonstrator episodes with and without MJX's broadphase (max_geom_pairs): the same outcomes?"""
+import sys as _s, json
+import jax, jax.numpy as jnp, numpy as np
+from ptejax import env, expert, rollout
+task, B, k = _s.argv[1], int(_s.argv[2]), int(_s.argv[3])
+res = {}
+for name, mgp in (("all", None), (f"k{k}", k)):
+    sys = env.make(env.EnvConfig(task=task, max_geom_pairs=mgp))
+    keys = jax.random.split(jax.random.PRNGKey(7), B); conds = jnp.arange(B) % 4
+    fin, recs = rollout.expert_episodes(sys, keys, conds, sys.cfg.max_steps, expert.ExpertConfig.for_task(task))
+    pos = np.asarray(recs["obs"]["state"])  # (B, T, D)
+    res[name] = dict(success=np.asarray(fin.success), t=np.asarray(fin.success_t) if hasattr(fin, "success_t") else None, state=pos)
+    print(name, "success", res[name]["success"].mean(), flush=True)
+a, b = res["all"], res[f"k{k}"]
+d = np.abs(a["state"] - b["state"]).max(axis=(0, 2))  # per step max over batch and features
+print("same outcome", float(np.mean(a["success"] == b["success"])), "max |state diff| at steps 20,100,200,end:",
+      [float(d[min(i, len(d) - 1)]) for i in (20, 100, 200, len(d) - 1)], "first step > 1e-3:", int(np.argmax(d > 1e-3)) if (d > 1e-3).any() else None)

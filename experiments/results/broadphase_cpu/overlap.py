@@ -1,0 +1,25 @@
+"""How many contact pairs have overlapping bounding spheres during demonstrator episodes (max_geom_pairs safety)."""
+import functools, json, sys as _s
+import jax, jax.numpy as jnp, numpy as np
+from ptejax import env, expert
+task = _s.argv[1]; B = int(_s.argv[2])
+sys = env.make(env.EnvConfig(task=task))
+m = sys.model
+g1, g2 = np.asarray(m.pair_geom1), np.asarray(m.pair_geom2)
+rb = np.asarray(m.geom_rbound)
+def count(d):
+    dist = jnp.linalg.norm(d.geom_xpos[g2] - d.geom_xpos[g1], axis=-1) - (rb[g1] + rb[g2])
+    return jnp.sum(dist < 0), jnp.sum(d._impl.contact.dist < 0)
+def episode(key, cond):
+    kr, kp = jax.random.split(key)
+    st = env.reset(sys, kr, cond); plan = expert.plan(sys, st, kp, expert.ExpertConfig.for_task(task))
+    def body(st, _):
+        st = env.step(sys, st, expert.act(sys, plan, st))
+        return st, count(st.data)
+    st, (n, a) = jax.lax.scan(body, st, None, length=sys.cfg.max_steps)
+    return st.success, n, a
+f = jax.jit(jax.vmap(episode))
+succ, n, a = f(jax.random.split(jax.random.PRNGKey(1), B), jnp.arange(B) % 4)
+n = np.asarray(n); a = np.asarray(a)
+print(task, "pairs", len(g1), "success", float(np.mean(succ)), "overlap max", n.max(), "p99.9", np.percentile(n, 99.9),
+      "hist", np.bincount(n.ravel()).tolist(), "active contacts max", a.max())
