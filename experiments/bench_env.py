@@ -81,7 +81,8 @@ def main():
                    help="instead: bare physics vs the whole env.step at batch B (where the time goes)")
     p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
     p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
-    p.add_argument("--max-geom-pairs", type=int, default=None, help="MJX broadphase: the k nearest pairs (default all)")
+    p.add_argument("--max-geom-pairs", type=env.geom_pairs_arg, default="auto",
+                   help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (the same physics)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()

@@ -20,7 +20,7 @@ from ptejax import env, expert, io, rollout
 
 
 def evaluate(task: str, per_condition: int, seed: int, iterations=None, ls_iterations=None,
-             max_geom_pairs=None) -> dict:
+             max_geom_pairs="auto") -> dict:
     """Run per_condition episodes of each condition; return a summary table."""
     sys = env.make(env.EnvConfig(task=task, solver_iterations=iterations, ls_iterations=ls_iterations,
                                  max_geom_pairs=max_geom_pairs))
@@ -88,7 +88,8 @@ def main():
     p.add_argument("--merge", nargs="+", default=None, help="pool these expert_eval.json files instead")
     p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
     p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
-    p.add_argument("--max-geom-pairs", type=int, default=None, help="MJX broadphase: the k nearest pairs (default all)")
+    p.add_argument("--max-geom-pairs", type=env.geom_pairs_arg, default="auto",
+                   help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
     p.add_argument("--out", default="runs/expert")
     args = p.parse_args()
     results = merge(args.merge) if args.merge else [evaluate(t, args.episodes, args.seed, args.iterations, args.ls_iterations,

@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Device job (one GPU call, < 10 min): why bench_env's batch 4096 is where it is, and what speeds it up.
 # Each variant is its own process (XLA flags are per process): profile_env.py at batch B for STEPS
-# demonstrator control steps, traced where TRACE lists it. Back: log.txt, results.tgz (profile.json each).
-#   VARIANTS="base cmdbuf mgp8" bash experiments/gpu_perf.sh
+# demonstrator control steps; a variant in TRACE is traced instead, over TRACE_STEPS steps (a 200-step
+# trace at 4096 took > 100 s to write and parse on an H100). Back: log.txt, results.tgz (profile.json each).
+#   VARIANTS="base cmdbuf mgpall" TRACE="" bash experiments/gpu_perf.sh    (mgpK: max_geom_pairs K or all)
 set -u
 OUT=${OUT:-runs/gpu_perf}; R=runs/gpu_perf; B=${B:-4096}; STEPS=${STEPS:-200}
-VARIANTS=${VARIANTS:-base cmdbuf nscan mgp8 triton b8192 all}; TRACE=${TRACE:-base cmdbuf}
+VARIANTS=${VARIANTS:-base mgpall cmdbuf unroll10 b8192}; TRACE=${TRACE-base}; TRACE_STEPS=${TRACE_STEPS:-10}
 source experiments/gpu_lib.sh
 CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; TRITON="--xla_gpu_triton_gemm_any=true"
 for v in $VARIANTS; do
@@ -18,10 +19,10 @@ for v in $VARIANTS; do
     mgp*) args="$args --max-geom-pairs ${v#mgp}" ;;
     unroll*) args="$args --unroll ${v#unroll}" ;;
     b*) args="--batch ${v#b}" ;;
-    all) flags="$CMDBUF $TRITON"; args="$args --max-geom-pairs 8" ;;
+    all) flags="$CMDBUF $TRITON" ;;
   esac
-  case " $TRACE " in *" $v "*) ;; *) args="$args --no-trace" ;; esac
-  run ${LIMIT:-150} env XLA_FLAGS="$flags" python experiments/profile_env.py $args --steps $STEPS --out $R/$v
+  steps=$STEPS; case " $TRACE " in *" $v "*) steps=$TRACE_STEPS ;; *) args="$args --no-trace" ;; esac
+  run ${LIMIT:-150} env XLA_FLAGS="$flags" python experiments/profile_env.py $args --steps $steps --out $R/$v
   rm -rf $R/$v/trace
 done
 log done

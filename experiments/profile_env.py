@@ -153,7 +153,8 @@ def main():
     p.add_argument("--batch", type=int, default=4096)
     p.add_argument("--steps", type=int, default=50, help="control steps from reset (the trace grows with it)")
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
-    p.add_argument("--max-geom-pairs", type=int, default=None, help="MJX broadphase: the k nearest pairs (default all)")
+    p.add_argument("--max-geom-pairs", type=env.geom_pairs_arg, default="auto",
+                   help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (EnvConfig.substep_unroll)")
     p.add_argument("--newton-scan", action="store_true", help="MJX's Newton loop as a fixed-length scan")
     p.add_argument("--no-trace", action="store_true", help="only time it (a long trace takes a while to parse)")

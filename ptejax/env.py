@@ -23,6 +23,18 @@ TASKS = {"single": 1, "four": 4}
 CONDITIONS = ("basic", "swapped", "lights_off", "both")
 FAILURES = ("none", "dropped", "wrong_box", "timeout", "sim_error")
 YELLOW, BLUE = 0, 1
+# Contact pairs MJX collides per step, the nearest by bounding sphere (None: all). A single block has
+# at most 7 pairs with overlapping spheres in any reachable configuration (in a box corner, held: table,
+# 4 walls, 2 fingers; the far arm cannot reach that box), so 8 of its 13 pairs are exact. Four blocks
+# can crowd more than any small k into a box, so they collide all 58.
+BROADPHASE_PAIRS = {"single": 8, "four": None}
+
+
+def geom_pairs_arg(text: str) -> int | str | None:
+    """Command-line form of EnvConfig.max_geom_pairs: 'auto', 'all' or an int."""
+    return {"auto": "auto", "all": None}[text] if text in ("auto", "all") else int(text)
+
+
 BLOCK_FEATURES = 6  # per block in obs["state"]: pos (3), cos 2yaw, sin 2yaw, is_blue
 
 
@@ -38,7 +50,7 @@ class EnvConfig:
     home_height: float = 0.20  # TCP height of the rest pose (m)
     solver_iterations: int | None = None  # None: the scene's (5 Newton iterations); fewer is faster ...
     ls_iterations: int | None = None  # ... (None: 8 line-search steps), but not the physics our data saw
-    max_geom_pairs: int | None = None  # MJX broadphase: collide only the k nearest pairs (None: all)
+    max_geom_pairs: int | str | None = "auto"  # MJX broadphase: the k nearest pairs; "auto": BROADPHASE_PAIRS
     substep_unroll: int = 1  # unroll of the substep scan: the same physics, a different GPU program
 
     def __post_init__(self):
@@ -55,8 +67,9 @@ class EnvConfig:
             v = getattr(self, name)
             if v is not None and not (isinstance(v, int) and 1 <= v <= 100):
                 raise ValueError(f"{name}={v!r}: allowed None (the scene's) or an int in [1, 100]")
-        if self.max_geom_pairs is not None and not (isinstance(self.max_geom_pairs, int) and self.max_geom_pairs >= 1):
-            raise ValueError(f"max_geom_pairs={self.max_geom_pairs!r}: allowed None (all pairs) or an int >= 1")
+        k = self.max_geom_pairs
+        if not (k is None or k == "auto" or (isinstance(k, int) and not isinstance(k, bool) and k >= 1)):
+            raise ValueError(f"max_geom_pairs={k!r}: allowed 'auto' (the task's), None (all pairs) or an int >= 1")
         if not (isinstance(self.substep_unroll, int) and 1 <= self.substep_unroll <= self.substeps):
             raise ValueError(f"substep_unroll={self.substep_unroll!r}: allowed an int in [1, {self.substeps}]")
         if self.image_hw is not None and (len(self.image_hw) != 2 or min(self.image_hw) < 4):
@@ -65,6 +78,11 @@ class EnvConfig:
     @property
     def n_blocks(self) -> int:
         return TASKS[self.task]
+
+    @property
+    def geom_pairs(self) -> int | None:
+        """Contact pairs collided per step (None: all)."""
+        return BROADPHASE_PAIRS[self.task] if self.max_geom_pairs == "auto" else self.max_geom_pairs
 
     @property
     def ctrl_dt(self) -> float:
@@ -161,7 +179,7 @@ def _home_qpos(model: mujoco.MjModel, idx: scene.Index, height: float) -> np.nda
 @functools.lru_cache(maxsize=None)
 def make(cfg: EnvConfig = EnvConfig()) -> Sys:
     """Compile the scene for cfg.task and put it on the device."""
-    model = scene.build(cfg.n_blocks, max_geom_pairs=cfg.max_geom_pairs)
+    model = scene.build(cfg.n_blocks, max_geom_pairs=cfg.geom_pairs)
     if cfg.solver_iterations is not None:
         model.opt.iterations = cfg.solver_iterations
     if cfg.ls_iterations is not None:

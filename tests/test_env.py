@@ -95,7 +95,7 @@ def test_bad_config_raises():
         env.EnvConfig(solver_iterations=0)
     with pytest.raises(ValueError, match="ls_iterations=2.5"):
         env.EnvConfig(ls_iterations=2.5)
-    with pytest.raises(ValueError, match=r"max_geom_pairs=0: allowed None \(all pairs\) or an int >= 1"):
+    with pytest.raises(ValueError, match=r"max_geom_pairs=0: allowed 'auto' \(the task's\), None \(all pairs\) or an int >= 1"):
         env.EnvConfig(max_geom_pairs=0)
     with pytest.raises(ValueError, match=r"substep_unroll=11: allowed an int in \[1, 10\]"):
         env.EnvConfig(substep_unroll=11)
@@ -126,7 +126,8 @@ def test_solver_iterations_reach_the_model():
 
 def test_broadphase_keeps_every_touching_pair(single_sys):
     """max_geom_pairs=k collides the k pairs with the nearest bounding spheres: 4k contact slots, and the
-    same touching contacts as all 13 pairs while at most k spheres overlap; k=1 keeps only the table."""
+    same touching contacts as all 13 pairs while at most k spheres overlap (the default, 8, here: a block
+    in a box touches the table and a wall, 5 spheres overlap); k=1 keeps only the table."""
     hx, _, hz = scene.TWO_STUD.half
     pos = jnp.array([[scene.BOX_X + scene.BOX_INNER_HALF - hx + 0.001, 0.0, hz - 0.001]])  # into wall and table
     def touching(sys):
@@ -134,10 +135,10 @@ def test_broadphase_keeps_every_touching_pair(single_sys):
         c = jax.jit(lambda s: env.set_blocks(sys, s, pos, jnp.zeros(1)))(s).data._impl.contact
         hit = np.asarray(c.dist) < 0
         return c.dist.shape[0], sorted(zip(np.asarray(c.geom)[hit].tolist(), np.round(np.asarray(c.dist)[hit], 6)))
-    slots, every = touching(single_sys)
-    slots8, culled = touching(env.make(env.EnvConfig(max_geom_pairs=8)))
+    slots, every = touching(env.make(env.EnvConfig(max_geom_pairs=None)))
+    slots8, culled = touching(single_sys)
     slots1, table_only = touching(env.make(env.EnvConfig(max_geom_pairs=1)))
-    assert (slots, slots8, slots1) == (52, 32, 4)
+    assert (slots, slots8, slots1) == (52, 32, 4) and env.EnvConfig(task="four").geom_pairs is None
     wall = scene.build(1).geom("box_r_w0").id
     geoms = lambda cs: {g for pair, _ in cs for g in pair}
     assert len(every) > 4 and wall in geoms(every) and culled == every  # the table's 4 and the wall's
