@@ -83,11 +83,13 @@ def main():
     p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
     p.add_argument("--max-geom-pairs", type=env.geom_pairs_arg, default="auto",
                    help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
+    p.add_argument("--max-contact-points", type=int, default=None, help="MJX keeps the n deepest contacts (default 64)")
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (the same physics)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()
     sys = env.make(env.EnvConfig(task=args.task, solver_iterations=args.iterations, ls_iterations=args.ls_iterations,
-                                 substep_unroll=args.unroll, max_geom_pairs=args.max_geom_pairs))
+                                 substep_unroll=args.unroll, max_geom_pairs=args.max_geom_pairs,
+                                 max_contact_points=args.max_contact_points))
     steps = args.steps or sys.cfg.max_steps
     if args.breakdown:
         r = breakdown(sys, args.breakdown, args.steps or 20)

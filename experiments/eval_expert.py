@@ -19,11 +19,9 @@ import numpy as np
 from ptejax import env, expert, io, rollout
 
 
-def evaluate(task: str, per_condition: int, seed: int, iterations=None, ls_iterations=None,
-             max_geom_pairs="auto") -> dict:
-    """Run per_condition episodes of each condition; return a summary table."""
-    sys = env.make(env.EnvConfig(task=task, solver_iterations=iterations, ls_iterations=ls_iterations,
-                                 max_geom_pairs=max_geom_pairs))
+def evaluate(task: str, per_condition: int, seed: int, **env_kw) -> dict:
+    """Run per_condition episodes of each condition (env_kw: other EnvConfig fields); return a summary table."""
+    sys = env.make(env.EnvConfig(task=task, **env_kw))
     n = 4 * per_condition
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     conds = jnp.arange(n) % 4
@@ -90,11 +88,13 @@ def main():
     p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
     p.add_argument("--max-geom-pairs", type=env.geom_pairs_arg, default="auto",
                    help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
+    p.add_argument("--max-contact-points", type=int, default=None, help="MJX keeps the n deepest contacts (default 64)")
     p.add_argument("--out", default="runs/expert")
     args = p.parse_args()
-    results = merge(args.merge) if args.merge else [evaluate(t, args.episodes, args.seed, args.iterations, args.ls_iterations,
-                                                                         args.max_geom_pairs)
-                                                            for t in args.tasks]
+    env_kw = dict(solver_iterations=args.iterations, ls_iterations=args.ls_iterations,
+                  max_geom_pairs=args.max_geom_pairs, max_contact_points=args.max_contact_points)
+    results = merge(args.merge) if args.merge else [evaluate(t, args.episodes, args.seed, **env_kw)
+                                                    for t in args.tasks]
     for r in results:
         print(f"{r['task']:7s} success {100 * r['success']:.1f}% over {r['episodes']} episodes, "
               f"mean time {r['mean_time_s']} s (± {r['std_time_s']})")

@@ -51,6 +51,7 @@ class EnvConfig:
     solver_iterations: int | None = None  # None: the scene's (5 Newton iterations); fewer is faster ...
     ls_iterations: int | None = None  # ... (None: 8 line-search steps), but not the physics our data saw
     max_geom_pairs: int | str | None = "auto"  # MJX broadphase: the k nearest pairs; "auto": BROADPHASE_PAIRS
+    max_contact_points: int | None = None  # MJX keeps the n deepest contacts (None: the scene's 64)
     substep_unroll: int = 1  # unroll of the substep scan: the same physics, a different GPU program
 
     def __post_init__(self):
@@ -70,6 +71,9 @@ class EnvConfig:
         k = self.max_geom_pairs
         if not (k is None or k == "auto" or (isinstance(k, int) and not isinstance(k, bool) and k >= 1)):
             raise ValueError(f"max_geom_pairs={k!r}: allowed 'auto' (the task's), None (all pairs) or an int >= 1")
+        n = self.max_contact_points
+        if not (n is None or (isinstance(n, int) and not isinstance(n, bool) and n >= 1)):
+            raise ValueError(f"max_contact_points={n!r}: allowed None (the scene's 64) or an int >= 1")
         if not (isinstance(self.substep_unroll, int) and 1 <= self.substep_unroll <= self.substeps):
             raise ValueError(f"substep_unroll={self.substep_unroll!r}: allowed an int in [1, {self.substeps}]")
         if self.image_hw is not None and (len(self.image_hw) != 2 or min(self.image_hw) < 4):
@@ -179,7 +183,7 @@ def _home_qpos(model: mujoco.MjModel, idx: scene.Index, height: float) -> np.nda
 @functools.lru_cache(maxsize=None)
 def make(cfg: EnvConfig = EnvConfig()) -> Sys:
     """Compile the scene for cfg.task and put it on the device."""
-    model = scene.build(cfg.n_blocks, max_geom_pairs=cfg.geom_pairs)
+    model = scene.build(cfg.n_blocks, max_geom_pairs=cfg.geom_pairs, max_contact_points=cfg.max_contact_points)
     if cfg.solver_iterations is not None:
         model.opt.iterations = cfg.solver_iterations
     if cfg.ls_iterations is not None:

@@ -90,11 +90,13 @@ def _add_pairs(spec: mujoco.MjSpec, n_blocks: int) -> None:
 
 @functools.lru_cache(maxsize=None)
 def build(n_blocks: int, shapes: tuple[BlockShape, ...] | None = None,
-          max_geom_pairs: int | None = None) -> mujoco.MjModel:
+          max_geom_pairs: int | None = None, max_contact_points: int | None = None) -> mujoco.MjModel:
     """Compile the scene with `n_blocks` blocks (default shape: the 2-stud brick).
 
     max_geom_pairs: MJX's broadphase, the k contact pairs with the nearest bounding spheres are
     collided each step (None: all). Exact while no more than k pairs' bounding spheres overlap.
+    max_contact_points: MJX keeps the n deepest contacts (None: the scene's 64). Exact while no more
+    than n touch.
     """
     if not 1 <= n_blocks <= 8:
         raise ValueError(f"n_blocks={n_blocks}: allowed 1..8")
@@ -107,6 +109,8 @@ def build(n_blocks: int, shapes: tuple[BlockShape, ...] | None = None,
     _add_pairs(spec, n_blocks)
     if max_geom_pairs is not None:
         spec.add_numeric(name="max_geom_pairs", data=[max_geom_pairs])
+    if max_contact_points is not None:
+        spec.numeric("max_contact_points").data = [max_contact_points]
     return spec.compile()
 
 

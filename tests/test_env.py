@@ -4,6 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mujoco import mjx
+
 from ptejax import control, env, scene
 
 HOME_STEPS = 25  # 1.25 s: enough for a dropped block to settle
@@ -97,6 +99,8 @@ def test_bad_config_raises():
         env.EnvConfig(ls_iterations=2.5)
     with pytest.raises(ValueError, match=r"max_geom_pairs=0: allowed 'auto' \(the task's\), None \(all pairs\) or an int >= 1"):
         env.EnvConfig(max_geom_pairs=0)
+    with pytest.raises(ValueError, match=r"max_contact_points=True: allowed None \(the scene's 64\) or an int >= 1"):
+        env.EnvConfig(max_contact_points=True)
     with pytest.raises(ValueError, match=r"substep_unroll=11: allowed an int in \[1, 10\]"):
         env.EnvConfig(substep_unroll=11)
 
@@ -122,6 +126,8 @@ def test_solver_iterations_reach_the_model():
     fast = env.make(env.EnvConfig(solver_iterations=2, ls_iterations=4)).model.opt
     assert (default.iterations, default.ls_iterations) == (5, 8)
     assert (fast.iterations, fast.ls_iterations) == (2, 4)
+    slots = lambda **kw: mjx.make_data(env.make(env.EnvConfig(**kw)).model)._impl.contact.dist.shape[0]
+    assert (slots(), slots(max_contact_points=20), slots(max_geom_pairs=None)) == (32, 20, 52)
 
 
 def test_broadphase_keeps_every_touching_pair(single_sys):
