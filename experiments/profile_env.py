@@ -60,8 +60,8 @@ def hlo_sources(hlo_text: str) -> dict[str, tuple[str, str]]:
     return out
 
 
-def category(src: str, op_name: str) -> str:
-    """A readable bucket: the source file, with MJX's solver loop and our own code told apart."""
+def category(src: str) -> str:
+    """A readable bucket for a source file: MJX's modules are prefixed, its collision files pooled."""
     if src.startswith("collision"):
         return "mjx collision"
     if src in ("solver.py", "constraint.py", "smooth.py", "forward.py", "passive.py", "sensor.py"):
@@ -73,14 +73,13 @@ def device_events(xplane: str) -> list:
     """(name, start_ns, dur_ns, stats) of every kernel on the GPU's streams (on a CPU: XLA's thunks)."""
     from jax._src.lib import _profile_data
     planes = list(_profile_data.ProfileData.from_file(xplane).planes)
-    gpu = [(p, "Stream") for p in planes if p.name.startswith("/device:GPU")]
-    for plane, prefix in gpu or [(p, "tf_XLA") for p in planes if p.name == "/host:CPU"]:
-        lines = [ln for ln in plane.lines if ln.name.startswith(prefix)]
-        evs = [(e.name, e.start_ns, e.duration_ns, dict(e.stats)) for ln in lines for e in ln.events]
-        if gpu:
-            return evs
-        return [e for e in evs if "hlo_op" in e[3]]
-    return []
+    gpu = [p for p in planes if p.name.startswith("/device:GPU")]
+    if gpu:
+        return [(e.name, e.start_ns, e.duration_ns, dict(e.stats))
+                for p in gpu for ln in p.lines if ln.name.startswith("Stream") for e in ln.events]
+    cpu = [ln for p in planes if p.name == "/host:CPU" for ln in p.lines if ln.name.startswith("tf_XLA")]
+    evs = [(e.name, e.start_ns, e.duration_ns, dict(e.stats)) for ln in cpu for e in ln.events]
+    return [e for e in evs if "hlo_op" in e[3]]
 
 
 def busy_ns(intervals: list[tuple[float, float]]) -> float:
@@ -108,8 +107,7 @@ def summarize(events, sources: dict, wall_s: float, ctrl_steps: int) -> dict:
         if op.split(".")[0] in ("while", "conditional", "call"):  # CPU thunks that contain others
             continue
         n += 1
-        src, op_name = sources.get(op, ("?", "?"))
-        cat = category(src, op_name)
+        cat = category(sources.get(op, ("?", "?"))[0])
         by_cat[cat] += dur
         n_by_cat[cat] += 1
         by_op[f"{op} [{cat}]"] += dur
@@ -137,11 +135,11 @@ def newton_as_scan(iterations: int):
         step = lambda c, _: (jax.lax.cond(cond(c), body, lambda x: x, c), None)
         return jax.lax.scan(step, init, None, length=iterations)[0]
 
-    lax = types.SimpleNamespace(**{k: getattr(jax.lax, k) for k in dir(jax.lax) if not k.startswith("__")})
-    lax.while_loop = while_loop
+    # the solver module gets its own `jax` whose lax.while_loop is the scan; nothing else sees it
+    public = lambda mod: {k: getattr(mod, k) for k in dir(mod) if not k.startswith("__")}
     old = solver.jax
-    solver.jax = types.SimpleNamespace(**{k: getattr(jax, k) for k in dir(jax) if not k.startswith("__")}, )
-    solver.jax.lax = lax
+    solver.jax = types.SimpleNamespace(**public(jax))
+    solver.jax.lax = types.SimpleNamespace(**public(jax.lax) | {"while_loop": while_loop})
     try:
         yield
     finally:
