@@ -3,7 +3,8 @@
 # Each variant is its own process (XLA flags are per process): profile_env.py at batch B for STEPS
 # demonstrator control steps; a variant in TRACE is traced instead, over TRACE_STEPS steps (a 200-step
 # trace at 4096 took > 100 s to write and parse on an H100). Back: log.txt, results.tgz (profile.json each).
-#   VARIANTS="base cmdbuf mgpall" TRACE="" bash experiments/gpu_perf.sh    (mgpK: max_geom_pairs K or all; mcpN: max_contact_points N)
+#   VARIANTS="base cmdbuf mgpall" TRACE="" bash experiments/gpu_perf.sh    (mgpK: max_geom_pairs K or all;
+#   mcpN: max_contact_points N; lsN: N line-search iterations; itN: N Newton iterations; unrollN; bN: batch N)
 set -u
 OUT=${OUT:-runs/gpu_perf}; R=runs/gpu_perf; B=${B:-4096}; STEPS=${STEPS:-200}
 VARIANTS=${VARIANTS:-base mgpall mcp20 unroll10 b8192}; TRACE=${TRACE-base}; TRACE_STEPS=${TRACE_STEPS:-10}
@@ -18,6 +19,8 @@ for v in $VARIANTS; do
     nscan) args="$args --newton-scan" ;;
     mgp*) args="$args --max-geom-pairs ${v#mgp}" ;;
     mcp*) args="$args --max-contact-points ${v#mcp}" ;;
+    ls*) args="$args --ls-iterations ${v#ls}" ;;
+    it*) args="$args --iterations ${v#it}" ;;
     unroll*) args="$args --unroll ${v#unroll}" ;;
     b*) args="--batch ${v#b}" ;;
     all) flags="$CMDBUF $TRITON" ;;

@@ -155,13 +155,16 @@ def main():
                    help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
     p.add_argument("--max-contact-points", type=int, default=None, help="MJX keeps the n deepest contacts (default 64)")
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (EnvConfig.substep_unroll)")
+    p.add_argument("--iterations", type=int, default=None, help="Newton iterations (default: the scene's 5)")
+    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
     p.add_argument("--newton-scan", action="store_true", help="MJX's Newton loop as a fixed-length scan")
     p.add_argument("--no-trace", action="store_true", help="only time it (a long trace takes a while to parse)")
     p.add_argument("--out", default="runs/profile_env")
     args = p.parse_args()
     out = Path(args.out)
     sys = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, max_geom_pairs=args.max_geom_pairs,
-                                 max_contact_points=args.max_contact_points))
+                                 max_contact_points=args.max_contact_points, solver_iterations=args.iterations,
+                                 ls_iterations=args.ls_iterations))
     keys = jax.random.split(jax.random.PRNGKey(0), args.batch)
     conds = jnp.arange(args.batch) % len(env.CONDITIONS)
     ecfg = expert.ExpertConfig.for_task(args.task)
