@@ -11,7 +11,7 @@
 <mujoco model="ptejax_bimanual">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.005" integrator="implicitfast" solver="Newton" iterations="5"
-          ls_iterations="8" cone="pyramidal">
+          ls_iterations="3" cone="pyramidal">
     <flag eulerdamp="disable"/>
   </option>
   <custom>

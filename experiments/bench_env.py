@@ -80,10 +80,11 @@ def main():
     p.add_argument("--breakdown", type=int, default=0, metavar="B",
                    help="instead: bare physics vs the whole env.step at batch B (where the time goes)")
     p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
-    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
-    p.add_argument("--max-geom-pairs", type=env.geom_pairs_arg, default="auto",
+    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 3)")
+    p.add_argument("--max-geom-pairs", type=env.count_arg, default="auto",
                    help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
-    p.add_argument("--max-contact-points", type=int, default=None, help="MJX keeps the n deepest contacts (default 64)")
+    p.add_argument("--max-contact-points", type=env.count_arg, default="auto",
+                   help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (env.CONTACT_POINTS)")
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (the same physics)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()

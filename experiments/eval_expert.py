@@ -85,10 +85,11 @@ def main():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--merge", nargs="+", default=None, help="pool these expert_eval.json files instead")
     p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
-    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 8)")
-    p.add_argument("--max-geom-pairs", type=env.geom_pairs_arg, default="auto",
+    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 3)")
+    p.add_argument("--max-geom-pairs", type=env.count_arg, default="auto",
                    help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
-    p.add_argument("--max-contact-points", type=int, default=None, help="MJX keeps the n deepest contacts (default 64)")
+    p.add_argument("--max-contact-points", type=env.count_arg, default="auto",
+                   help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (env.CONTACT_POINTS)")
     p.add_argument("--out", default="runs/expert")
     args = p.parse_args()
     env_kw = dict(solver_iterations=args.iterations, ls_iterations=args.ls_iterations,

@@ -28,10 +28,13 @@ YELLOW, BLUE = 0, 1
 # 4 walls, 2 fingers; the far arm cannot reach that box), so 8 of its 13 pairs are exact. Four blocks
 # can crowd more than any small k into a box, so they collide all 58.
 BROADPHASE_PAIRS = {"single": 8, "four": None}
+# Contacts MJX keeps, the deepest (None: the scene's 64). A held single block in a box corner touches
+# at most 20 (table 4, two walls 4 each, two finger pads 4 each), so 20 of its 32 slots are exact.
+CONTACT_POINTS = {"single": 20, "four": None}
 
 
-def geom_pairs_arg(text: str) -> int | str | None:
-    """Command-line form of EnvConfig.max_geom_pairs: 'auto', 'all' or an int."""
+def count_arg(text: str) -> int | str | None:
+    """Command-line form of EnvConfig.max_geom_pairs / max_contact_points: 'auto', 'all' or an int."""
     return {"auto": "auto", "all": None}[text] if text in ("auto", "all") else int(text)
 
 
@@ -48,10 +51,10 @@ class EnvConfig:
     image_hw: tuple[int, int] | None = None  # per-eye (H, W) of obs["images"]; None: state only
     control: ControlConfig = ControlConfig()
     home_height: float = 0.20  # TCP height of the rest pose (m)
-    solver_iterations: int | None = None  # None: the scene's (5 Newton iterations); fewer is faster ...
-    ls_iterations: int | None = None  # ... (None: 8 line-search steps), but not the physics our data saw
+    solver_iterations: int | None = None  # None: the scene's 5 Newton iterations (fewer lose grasps)
+    ls_iterations: int | None = None  # None: the scene's 3 line-search steps (converged; 2 lose grasps)
     max_geom_pairs: int | str | None = "auto"  # MJX broadphase: the k nearest pairs; "auto": BROADPHASE_PAIRS
-    max_contact_points: int | None = None  # MJX keeps the n deepest contacts (None: the scene's 64)
+    max_contact_points: int | str | None = "auto"  # MJX keeps the n deepest; "auto": CONTACT_POINTS, None: 64
     substep_unroll: int = 1  # unroll of the substep scan: the same physics, a different GPU program
 
     def __post_init__(self):
@@ -72,8 +75,9 @@ class EnvConfig:
         if not (k is None or k == "auto" or (isinstance(k, int) and not isinstance(k, bool) and k >= 1)):
             raise ValueError(f"max_geom_pairs={k!r}: allowed 'auto' (the task's), None (all pairs) or an int >= 1")
         n = self.max_contact_points
-        if not (n is None or (isinstance(n, int) and not isinstance(n, bool) and n >= 1)):
-            raise ValueError(f"max_contact_points={n!r}: allowed None (the scene's 64) or an int >= 1")
+        if not (n is None or n == "auto" or (isinstance(n, int) and not isinstance(n, bool) and n >= 1)):
+            raise ValueError(f"max_contact_points={n!r}: allowed 'auto' (the task's), None (the scene's 64) "
+                             "or an int >= 1")
         if not (isinstance(self.substep_unroll, int) and 1 <= self.substep_unroll <= self.substeps):
             raise ValueError(f"substep_unroll={self.substep_unroll!r}: allowed an int in [1, {self.substeps}]")
         if self.image_hw is not None and (len(self.image_hw) != 2 or min(self.image_hw) < 4):
@@ -87,6 +91,11 @@ class EnvConfig:
     def geom_pairs(self) -> int | None:
         """Contact pairs collided per step (None: all)."""
         return BROADPHASE_PAIRS[self.task] if self.max_geom_pairs == "auto" else self.max_geom_pairs
+
+    @property
+    def contact_points(self) -> int | None:
+        """Contacts kept per step, the deepest (None: the scene's 64)."""
+        return CONTACT_POINTS[self.task] if self.max_contact_points == "auto" else self.max_contact_points
 
     @property
     def ctrl_dt(self) -> float:
@@ -183,7 +192,7 @@ def _home_qpos(model: mujoco.MjModel, idx: scene.Index, height: float) -> np.nda
 @functools.lru_cache(maxsize=None)
 def make(cfg: EnvConfig = EnvConfig()) -> Sys:
     """Compile the scene for cfg.task and put it on the device."""
-    model = scene.build(cfg.n_blocks, max_geom_pairs=cfg.geom_pairs, max_contact_points=cfg.max_contact_points)
+    model = scene.build(cfg.n_blocks, max_geom_pairs=cfg.geom_pairs, max_contact_points=cfg.contact_points)
     if cfg.solver_iterations is not None:
         model.opt.iterations = cfg.solver_iterations
     if cfg.ls_iterations is not None:

@@ -99,7 +99,7 @@ def test_bad_config_raises():
         env.EnvConfig(ls_iterations=2.5)
     with pytest.raises(ValueError, match=r"max_geom_pairs=0: allowed 'auto' \(the task's\), None \(all pairs\) or an int >= 1"):
         env.EnvConfig(max_geom_pairs=0)
-    with pytest.raises(ValueError, match=r"max_contact_points=True: allowed None \(the scene's 64\) or an int >= 1"):
+    with pytest.raises(ValueError, match=r"max_contact_points=True: allowed 'auto' \(the task's\), None \(the scene's 64\)"):
         env.EnvConfig(max_contact_points=True)
     with pytest.raises(ValueError, match=r"substep_unroll=11: allowed an int in \[1, 10\]"):
         env.EnvConfig(substep_unroll=11)
@@ -124,16 +124,38 @@ def test_solver_iterations_reach_the_model():
     """The physics-speed knobs override the scene's solver settings; None keeps them."""
     default = env.make(env.EnvConfig()).model.opt
     fast = env.make(env.EnvConfig(solver_iterations=2, ls_iterations=4)).model.opt
-    assert (default.iterations, default.ls_iterations) == (5, 8)
+    assert (default.iterations, default.ls_iterations) == (5, 3)
     assert (fast.iterations, fast.ls_iterations) == (2, 4)
     slots = lambda **kw: mjx.make_data(env.make(env.EnvConfig(**kw)).model)._impl.contact.dist.shape[0]
-    assert (slots(), slots(max_contact_points=20), slots(max_geom_pairs=None)) == (32, 20, 52)
+    assert (slots(), slots(max_contact_points=None), slots(max_geom_pairs=None, max_contact_points=None)) == (20, 32, 52)
+    assert slots(task="four") == 64  # the scene's cap
+
+
+def test_line_search_has_converged_at_the_scene_setting(single_sys, monkeypatch):
+    """Every physics step of a demonstrator episode (approach, grasp, lift, carry) gives the same
+    accelerations with the scene's 3 line-search iterations as with 30: fewer is only faster."""
+    from ptejax import rollout
+    assert single_sys.model.opt.ls_iterations == 3
+    ref = env.make(env.EnvConfig(ls_iterations=30)).model
+    worst, step = [], mjx.step
+    def compared(m, d):
+        out = step(m, d)
+        jax.debug.callback(lambda a, b: worst.append((float(a), float(b))),
+                           jnp.abs(out.qacc - step(ref, d).qacc).max(), jnp.abs(out.qacc).max())
+        return out
+    monkeypatch.setattr(mjx, "step", compared)  # a fresh jit below: nothing cached sees the patch
+    episode = jax.jit(lambda k: rollout.expert_episode(single_sys, k, 0, 100)[0])
+    final = jax.block_until_ready(episode(jax.random.PRNGKey(2)))
+    diff, scale = np.array(worst).T
+    assert len(diff) == 1000 and float(final.obs["state"][2]) > 0.06  # 10 substeps a step; the block is carried
+    assert diff.max() <= 1e-6 * scale.max()
 
 
 def test_broadphase_keeps_every_touching_pair(single_sys):
-    """max_geom_pairs=k collides the k pairs with the nearest bounding spheres: 4k contact slots, and the
-    same touching contacts as all 13 pairs while at most k spheres overlap (the default, 8, here: a block
-    in a box touches the table and a wall, 5 spheres overlap); k=1 keeps only the table."""
+    """max_geom_pairs=k collides the k pairs with the nearest bounding spheres (4 contact slots each) and
+    max_contact_points=n keeps the n deepest contacts: the defaults (8 pairs, 20 points) give the same
+    touching contacts as all 13 pairs and 52 points (a block in a box touches the table and a wall, 5
+    spheres overlap); k=1 keeps only the table, n=4 only 4 of the 8 touching points."""
     hx, _, hz = scene.TWO_STUD.half
     pos = jnp.array([[scene.BOX_X + scene.BOX_INNER_HALF - hx + 0.001, 0.0, hz - 0.001]])  # into wall and table
     def touching(sys):
@@ -141,14 +163,17 @@ def test_broadphase_keeps_every_touching_pair(single_sys):
         c = jax.jit(lambda s: env.set_blocks(sys, s, pos, jnp.zeros(1)))(s).data._impl.contact
         hit = np.asarray(c.dist) < 0
         return c.dist.shape[0], sorted(zip(np.asarray(c.geom)[hit].tolist(), np.round(np.asarray(c.dist)[hit], 6)))
-    slots, every = touching(env.make(env.EnvConfig(max_geom_pairs=None)))
-    slots8, culled = touching(single_sys)
+    slots, every = touching(env.make(env.EnvConfig(max_geom_pairs=None, max_contact_points=None)))
+    slots_default, culled = touching(single_sys)
     slots1, table_only = touching(env.make(env.EnvConfig(max_geom_pairs=1)))
-    assert (slots, slots8, slots1) == (52, 32, 4) and env.EnvConfig(task="four").geom_pairs is None
+    slots4, deepest = touching(env.make(env.EnvConfig(max_contact_points=4)))
+    assert (slots, slots_default, slots1, slots4) == (52, 20, 4, 4)
+    assert env.EnvConfig(task="four").geom_pairs is None and env.EnvConfig(task="four").contact_points is None
     wall = scene.build(1).geom("box_r_w0").id
     geoms = lambda cs: {g for pair, _ in cs for g in pair}
     assert len(every) > 4 and wall in geoms(every) and culled == every  # the table's 4 and the wall's
     assert len(table_only) == 4 and wall not in geoms(table_only) and all(c in every for c in table_only)
+    assert len(deepest) == 4 < len(every) and all(c in every for c in deepest)
 
 
 def test_random_actions_never_nan(single_sys):
