@@ -155,7 +155,7 @@ def test_broadphase_keeps_every_touching_pair(single_sys):
     """max_geom_pairs=k collides the k pairs with the nearest bounding spheres (4 contact slots each) and
     max_contact_points=n keeps the n deepest contacts: the defaults (8 pairs, 20 points) give the same
     touching contacts as all 13 pairs and 52 points (a block in a box touches the table and a wall, 5
-    spheres overlap); k=1 keeps only the table, n=4 only 4 of the 8 touching points."""
+    spheres overlap); k=1 keeps only the table, n=4 only the 4 deepest touching points."""
     hx, _, hz = scene.TWO_STUD.half
     pos = jnp.array([[scene.BOX_X + scene.BOX_INNER_HALF - hx + 0.001, 0.0, hz - 0.001]])  # into wall and table
     def touching(sys):
