@@ -42,12 +42,18 @@ def expert_episode(sys: env.Sys, key: jax.Array, condition, steps: int,
     k_reset, k_plan = jax.random.split(key)
     state = env.reset(sys, k_reset, condition)
     plan = expert.plan(sys, state, k_plan, ecfg)
-    noise = (expert.dart_noise(ecfg, expert.plan_keys(k_plan)["dart"], steps, sys.cfg.ctrl_dt)
-             if ecfg.dart else None)  # (steps, 2, 6)
+    noise = dart_noise(sys, ecfg, k_plan, steps)  # (steps, 2, 6) or None
     body = functools.partial(expert_step, sys, plan)
     final, recs = jax.lax.scan(body, state, noise, length=steps)
     recs["plan_steps"] = jnp.ceil(expert.duration(plan) * sys.cfg.ctrl_hz).astype(jnp.int32)
     return final, recs
+
+
+def dart_noise(sys: env.Sys, ecfg: expert.ExpertConfig, k_plan: jax.Array, steps: int):
+    """The episode's DART noise (steps, 2, 6) from the plan key's "dart" stream, or None when it is off."""
+    if not ecfg.dart:
+        return None
+    return expert.dart_noise(ecfg, expert.plan_keys(k_plan)["dart"], steps, sys.cfg.ctrl_dt)
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "ecfg"))

@@ -34,21 +34,22 @@ def record(sys: env.Sys, state: env.State, m: metrics.MetricsState) -> dict:
 # ----------------------------------------------------------------------------- expert
 
 
-def _expert_step(sys: env.Sys, mcfg: metrics.MetricsConfig, plan: expert.Plan, carry, _):
-    """One demonstrator step (rollout's), then the detectors."""
+def _expert_step(sys: env.Sys, mcfg: metrics.MetricsConfig, plan: expert.Plan, carry, noise):
+    """One demonstrator step (rollout's, with its DART noise when there is some), then the detectors."""
     state, m = carry
-    state, _ = rollout.expert_step(sys, plan, state)
+    state, _ = rollout.expert_step(sys, plan, state, noise)
     return (state, metrics.update(mcfg, sys, m, state)), None
 
 
 def expert_episode(sys: env.Sys, key, condition, steps: int, ecfg: expert.ExpertConfig,
                    mcfg: metrics.MetricsConfig) -> dict:
-    """One demonstrator episode (the same keys give the same episode as rollout.expert_episode)."""
+    """One demonstrator episode (the same keys give the same episode as rollout.expert_episode, DART too)."""
     k_reset, k_plan = jax.random.split(key)
     state = env.reset(sys, k_reset, condition)
     plan = expert.plan(sys, state, k_plan, ecfg)
+    noise = rollout.dart_noise(sys, ecfg, k_plan, steps)  # (steps, 2, 6) or None
     body = functools.partial(_expert_step, sys, mcfg, plan)
-    (state, m), _ = jax.lax.scan(body, (state, metrics.init(sys.cfg.n_blocks)), None, length=steps)
+    (state, m), _ = jax.lax.scan(body, (state, metrics.init(sys.cfg.n_blocks)), noise, length=steps)
     return record(sys, state, m) | {"plan_s": expert.duration(plan)}
 
 

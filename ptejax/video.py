@@ -31,7 +31,8 @@ from jax import lax
 
 from ptejax import env, executor, expert, policy, render, rollout
 
-STATUS_KEYS = ("t", "sorted", "wrong", "dropped", "success", "done", "failure", "success_time")
+STATUS_KEYS = ("t", "sorted", "wrong", "dropped", "success", "done", "failure", "success_time",
+               "placed", "placed_time")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,7 +168,8 @@ def status_line(sys: env.Sys, label: str, status: dict) -> tuple[str, tuple[int,
     text = (f"t {t:5.2f} s | {label} | sorted {int(np.sum(status['sorted']))}/{n}"
             f" wrong {int(np.sum(status['wrong']))} dropped {int(np.sum(status['dropped']))}")
     if bool(status["success"]):
-        return text + f" | SUCCESS at {float(status['success_time']):.2f} s", (90, 220, 90)
+        placed = (f", placed at {float(status['placed_time']):.2f} s" if bool(status["placed"]) else ", not placed yet")
+        return text + f" | SUCCESS at {float(status['success_time']):.2f} s{placed}", (90, 220, 90)
     if bool(status["done"]):
         return text + f" | FAILED: {env.FAILURES[int(status['failure'])]}", (80, 80, 240)
     return text + " | running", (255, 255, 255)

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import control, env, expert, rollout
+from ptejax import control, env, expert, metrics, rollout, rollout_metrics
 
 
 @pytest.fixture(scope="module")
@@ -148,6 +148,10 @@ def test_noise_off_is_the_noise_free_program(single_sys, monkeypatch):
     episode(expert.ExpertConfig())
     assert not called
     episode(expert.ExpertConfig(dart_pos=0.01))
+    assert called
+    called.clear()  # the failure-detector rollout runs the same noisy demonstrator
+    jax.eval_shape(lambda k: rollout_metrics.expert_episode(single_sys, k, 0, 3, expert.ExpertConfig(dart_pos=0.01),
+                                                           metrics.MetricsConfig()), jax.random.PRNGKey(0))
     assert called
 
 
