@@ -46,6 +46,13 @@ def resets():
 
 
 @pytest.fixture(scope="session")
+def set_blocks():
+    """One jitted env.set_blocks (eager, its mjx.forward compiled op by op: ~2 min on CPU)."""
+    from ptejax import env
+    return jax.jit(env.set_blocks)
+
+
+@pytest.fixture(scope="session")
 def env_step():
     """One jitted env.step shared by every test (one compile per task)."""
     from ptejax import env

@@ -46,9 +46,9 @@ def test_single_block_on_its_box_side(single_sys, resets):
 
 
 @pytest.mark.slow
-def test_block_dropped_into_box_succeeds_but_is_not_placed(single_sys, env_step, state0):
+def test_block_dropped_into_box_succeeds_but_is_not_placed(single_sys, env_step, state0, set_blocks):
     """Dropped from 10 cm into its box (never set down by a gripper): a success, not a placement."""
-    s = env.set_blocks(single_sys, state0, jnp.array([[scene.BOX_X, 0.0, 0.10]]), jnp.zeros(1),
+    s = set_blocks(single_sys, state0, jnp.array([[scene.BOX_X, 0.0, 0.10]]), jnp.zeros(1),
                        color=jnp.array([env.YELLOW]))  # yellow -> right box (not swapped)
     s = _hold(env_step, single_sys, s, HOME_STEPS)
     assert bool(s.sorted[0]) and bool(s.success) and bool(s.done)
@@ -58,8 +58,8 @@ def test_block_dropped_into_box_succeeds_but_is_not_placed(single_sys, env_step,
 
 
 @pytest.mark.slow
-def test_block_in_the_other_box_is_wrong(single_sys, env_step, state0):
-    s = env.set_blocks(single_sys, state0, jnp.array([[-scene.BOX_X, 0.02, 0.10]]), jnp.array([0.3]),
+def test_block_in_the_other_box_is_wrong(single_sys, env_step, state0, set_blocks):
+    s = set_blocks(single_sys, state0, jnp.array([[-scene.BOX_X, 0.02, 0.10]]), jnp.array([0.3]),
                        color=jnp.array([env.YELLOW]))
     s = _hold(env_step, single_sys, s, HOME_STEPS)
     assert bool(s.wrong[0]) and not bool(s.success)
@@ -67,8 +67,8 @@ def test_block_in_the_other_box_is_wrong(single_sys, env_step, state0):
 
 
 @pytest.mark.slow
-def test_block_pushed_off_the_table_is_dropped(single_sys, env_step, state0):
-    s = env.set_blocks(single_sys, state0, jnp.array([[0.1, 0.32, 0.0126]]), jnp.zeros(1),
+def test_block_pushed_off_the_table_is_dropped(single_sys, env_step, state0, set_blocks):
+    s = set_blocks(single_sys, state0, jnp.array([[0.1, 0.32, 0.0126]]), jnp.zeros(1),
                        vel=jnp.array([[0.0, 1.5, 0.0]]))
     s = _hold(env_step, single_sys, s, HOME_STEPS)
     assert bool(s.dropped[0]) and bool(s.done) and not bool(s.success)
@@ -146,11 +146,11 @@ def test_bad_config_raises():
 
 @pytest.mark.slow
 @pytest.mark.e2e
-def test_a_physics_blowup_is_kept_out_and_flagged(single_sys, reset):
+def test_a_physics_blowup_is_kept_out_and_flagged(single_sys, reset, set_blocks):
     """A block thrown at 1e20 m/s makes the solver's state non-finite: the env keeps the last finite one and ends."""
     s = reset(single_sys, jax.random.PRNGKey(0), 0)
     pos, yaw = env.block_poses(single_sys, s.data)
-    s = env.set_blocks(single_sys, s, pos, yaw, vel=jnp.array([[1e20, 0.0, 0.0]]))
+    s = set_blocks(single_sys, s, pos, yaw, vel=jnp.array([[1e20, 0.0, 0.0]]))
     two = jax.jit(lambda s: (lambda a: (a, env.step(single_sys, a, a.target)))(env.step(single_sys, s, s.target)))
     s1, s2 = two(s)
     for st in (s1, s2):
