@@ -60,13 +60,6 @@ def env_step():
 
 
 @pytest.fixture(scope="session")
-def expert_run():
-    """A jitted, vmapped expert episode: (sys, keys, conditions, T) -> (final state, trace)."""
-    from ptejax import rollout
-    return rollout.expert_episodes
-
-
-@pytest.fixture(scope="session")
 def shipped_policy():
     """The shipped state-only policy (params, act_cfg, norm): a trained policy whose episodes really move."""
     from ptejax import policy

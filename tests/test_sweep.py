@@ -23,22 +23,26 @@ SCRIPT = textwrap.dedent("""
     import json, sys
     import jax, numpy as np
     from ptejax import env, executor, policy, rollout, sweep
-    FS, STEPS = FS_, STEPS_
+    FS, STEPS, CALLS = FS_, STEPS_, int(sys.argv[1])
     params, cfg, norm = policy.load("assets/policy")
     sys_ = env.make(env.EnvConfig(task="single"))
-    out = rollout.policy_episodes(sys_, rollout.PolicySpec(act_cfg=cfg), params, norm, sweep.episode_keys(1, range(4)),
-                                  np.arange(4) % 4, executor.lanes(np.array(FS), 0.05), STEPS, hook=rollout.LastObs())
-    print("RESULT", json.dumps({k: np.asarray(v).tolist() for k, v in out.items() if k in ("last_pose", "last_state", "f")}
-                               | {"n_devices": len(jax.devices())}))
+    n = 4 * len(FS)  # 16 lanes: each f of FS on 4 episodes
+    keys, fs = sweep.episode_keys(1, range(n)), np.tile(FS, 4)
+    run = lambda sl: rollout.policy_episodes(sys_, rollout.PolicySpec(act_cfg=cfg), params, norm, keys[sl],
+                                             np.arange(n)[sl] % 4, executor.lanes(fs[sl], 0.05), STEPS,
+                                             hook=rollout.LastObs())
+    parts = [run(slice(i * n // CALLS, (i + 1) * n // CALLS)) for i in range(CALLS)]
+    out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in ("last_pose", "last_state", "f")}
+    print("RESULT", json.dumps({k: v.tolist() for k, v in out.items()} | {"n_devices": len(jax.devices())}))
 """).replace("FS_", str(FS)).replace("STEPS_", str(STEPS))
 
 
-def _run(n_devices):
-    """Run the sweep in a fresh process with n forced host devices; return its RESULT."""
+def _run(n_devices, calls):
+    """The 16 lanes in `calls` calls, in a fresh process with n forced host devices; its RESULT."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env_vars = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n_devices}",
                     JAX_PLATFORMS="cpu", PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    res = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True,
+    res = subprocess.run([sys.executable, "-c", SCRIPT, str(calls)], capture_output=True,
                          text=True, env=env_vars, timeout=900, cwd=root)
     assert res.returncode == 0, res.stderr[-3000:]
     line = [l for l in res.stdout.splitlines() if l.startswith("RESULT")][-1]
@@ -48,16 +52,21 @@ def _run(n_devices):
 @pytest.mark.slow
 @pytest.mark.e2e
 def test_sharded_sweep_matches_single_device():
-    one, four = _run(1), _run(4)
+    """16 lanes on 4 devices (4 each, one program) against the same lanes on one device in 4 calls of 4.
+
+    The per-device shapes are the same, and most lanes come out bitwise equal; a few differ, where
+    contact amplifies a last-bit difference of the two compiled programs (seen: 14 of 16 equal, the two
+    others 3 mm and 15 cm apart after 40 steps). So: at least 13 of the 16 equal to 1e-5; one shard wrong
+    (swapped, or another's computed twice) leaves 12 or fewer.
+    """
+    one, four = _run(1, 4), _run(4, 1)
     assert one["n_devices"] == 1 and four["n_devices"] == 4
-    pose1, pose4 = np.array(one["last_pose"]), np.array(four["last_pose"])
-    # Each device vmaps 1 lane here and 4 there: XLA's code differs, so floats do (seen: TCP positions 1e-6 m,
-    # rotation entries 2e-3 after 40 steps); another episode in a lane would differ by centimetres.
-    tcp = np.r_[0:3, 13:16]
-    np.testing.assert_allclose(pose4[:, tcp], pose1[:, tcp], atol=1e-4)
-    np.testing.assert_allclose(pose4, pose1, atol=5e-3)
-    np.testing.assert_allclose(np.array(four["last_state"]), np.array(one["last_state"]), atol=1e-3)
-    assert np.abs(pose1[2] - pose1[0]).max() > 1e-3  # other episodes, other trajectories
+    assert four["f"] == one["f"]
+    p1, p4 = np.array(one["last_pose"]), np.array(four["last_pose"])  # (16, 26)
+    s1, s4 = np.array(one["last_state"]), np.array(four["last_state"])
+    same = (np.abs(p4 - p1).max(1) < 1e-5) & (np.abs(s4 - s1).max(1) < 1e-5)  # (16,)
+    assert same.sum() >= 13, np.abs(p4 - p1).max(1)
+    assert np.abs(p1[4] - p1[0]).max() > 1e-3  # other episodes, other trajectories
 
 
 @pytest.fixture(scope="module")
