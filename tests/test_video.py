@@ -41,12 +41,15 @@ def test_tile_and_compose_shapes(single_sys):
     np.testing.assert_array_equal(tiled[h:, :2 * w], pairs[2])  # left wrist bottom left
     np.testing.assert_array_equal(tiled[h:, 2 * w:], pairs[1])  # right wrist bottom right
     status = {"t": 3, "sorted": np.array([True]), "wrong": np.array([False]), "dropped": np.array([False]),
-              "success": True, "done": True, "failure": 0, "success_time": 0.15}
+              "success": True, "done": True, "failure": 0, "success_time": 0.15,
+              "placed": False, "placed_time": float("inf")}
     frame = video.compose(single_sys, "single | basic | PTE f=10", pairs, overview, status)
     bar = int(40 * 0.35) + 12  # status bar height at the smallest text scale
     assert frame.shape == (2 * h + bar, 4 * w, 3) and frame.dtype == np.uint8
     text, colour = video.status_line(single_sys, "single | basic | PTE f=10", status)
-    assert "PTE f=10" in text and "SUCCESS at 0.15 s" in text and colour == (90, 220, 90)
+    assert "PTE f=10" in text and "SUCCESS at 0.15 s, not placed yet" in text and colour == (90, 220, 90)
+    text, _ = video.status_line(single_sys, "", status | {"placed": True, "placed_time": 0.4})
+    assert text.endswith("SUCCESS at 0.15 s, placed at 0.40 s")
 
 
 def test_bad_settings_raise():
