@@ -120,7 +120,10 @@ def test_traced_condition_must_be_an_int_and_is_clipped(single_sys):
     assert bool(swapped(jnp.int32(1))) and bool(swapped(jnp.int32(7)))  # 7 is clipped to 3 (both)
     with pytest.raises(ValueError, match="condition=.*float32"):
         swapped(jnp.float32(1.0))
-    assert not bool(env.reset(single_sys, jax.random.PRNGKey(0), np.int64(2)).swapped)
+    assert not bool(swapped(jnp.int32(2)))  # lights off alone
+    # a NumPy integer is a host condition (range-checked, static): traced, not run, since eager MJX takes minutes
+    out = jax.eval_shape(lambda k: env.reset(single_sys, k, np.int64(2)).swapped, jax.random.PRNGKey(0))
+    assert out.shape == () and out.dtype == jnp.bool_
 
 
 def test_bad_config_raises():
