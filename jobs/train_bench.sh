@@ -27,7 +27,7 @@ ROWS=${ROWS:-"base:cnn:256:new:n10 base:cnn:256:old small:cnn:256:new:n10 small:
   base:cnn:256:new:noscan:n10 base:cnn:256:new:n10:cublas"}
 J=${J:-16}; SOLO=${SOLO:-0}; TRACE=${TRACE:-1}; RESERVE=${RESERVE:-230}; STEPS=${STEPS:-30}; PEAK_N=${PEAK_N:-8192}; LIMIT=${LIMIT:-200}
 EXTRA=${EXTRA:---episodes 16 --warmup 1}
-export PYTHONPATH=$PWD
+export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 source jobs/lib.sh
 BENCH="python benchmarks/bench_train.py"
 

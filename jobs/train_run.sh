@@ -15,7 +15,7 @@ OUT=${OUT:-runs/train_run}; R=${R:-runs/train_run_log}; RUN=${RUN:-runs/act}; DA
 TASK=${TASK:-single}; EPISODES=${EPISODES:-400}; DSEED=${DSEED:-0}; PRESET=${PRESET:-small}; STEPS=${STEPS:-20000}
 BATCH=${BATCH:-256}; LR=${LR:-1e-4}; NPC=${NPC:-10}; LOG_EVERY=${LOG_EVERY:-100}; CKPT_EVERY=${CKPT_EVERY:-1000}
 EVAL_EVERY=${EVAL_EVERY:-1000}; EVAL_EPISODES=${EVAL_EPISODES:-32}; EXTRA=${EXTRA:-}; DEADLINE=${DEADLINE:-570}
-export PYTHONPATH=$PWD
+export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 source jobs/lib.sh
 pack_run() {  # RUN as run.tgz (checkpoints only if each fits a returned file) and ckpt_best as float16 parts
   local big=$(find $RUN -name '*.npz' -size +15M 2>/dev/null)
