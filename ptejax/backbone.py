@@ -145,7 +145,7 @@ def resnet18_spec(cfg):
 def resnet18_apply(p, x, cfg):
     """(N, H, W, 3) -> (N, H / 32, W / 32, 8 * width)."""
     x = conv_gn_relu(p["stem"], x, 2, cfg)
-    x = jax.lax.reduce_window(x, jnp.array(-jnp.inf, x.dtype), jax.lax.max, (1, 3, 3, 1), (1, 2, 2, 1), "SAME")
+    x = jax.lax.reduce_window(x, -jnp.inf, jax.lax.max, (1, 3, 3, 1), (1, 2, 2, 1), "SAME")
     for blocks, layout in zip(p["stages"], resnet18_layout(cfg)):
         for blk, (_, _, s) in zip(blocks, layout):
             h = conv_gn_relu(blk["c2"], conv_gn_relu(blk["c1"], x, s, cfg), 1, cfg, relu=False)

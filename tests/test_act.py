@@ -234,3 +234,14 @@ def test_scanned_layers_equal_unrolled_layers():
     np.testing.assert_allclose(scanned, unrolled, rtol=1e-5, atol=1e-5)
     for x, y in zip(jax.tree.leaves(g1), jax.tree.leaves(g2)):
         np.testing.assert_allclose(y, x, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("bb", ["cnn", "resnet18"])
+def test_backbone_gradients_under_jit(bb):
+    """Both backbones differentiate inside jit (a reduce_window init the tracer cannot see fails there)."""
+    cfg = act.preset("tiny", backbone=bb)
+    p = layers.materialize(jax.random.PRNGKey(0), backbone.spec(cfg))
+    x = jax.random.uniform(jax.random.PRNGKey(1), (2, *cfg.pair_hw, 3))
+    g = jax.jit(jax.grad(lambda p: jnp.square(backbone.apply(p, x, cfg)).mean()))(p)
+    leaves = jax.tree.leaves(g)
+    assert all(np.isfinite(l).all() for l in leaves) and any(np.abs(l).max() > 0 for l in leaves)
