@@ -173,22 +173,21 @@ def main():
         jobs.append((make(base, ctrl), base, ctrl_settings, {"policy": name(args.policy), "control": "raised"}))
     jobs += [(make(policies[path]), policies[path], extra[path], {"policy": name(path), "control": "default"})
              for path in args.policies]
+    outdir = Path(args.out)
     table, episodes, blocks, walls = [], [], {}, []
-    for sys, pol, ss, tags in jobs:
+    for i, (sys, pol, ss, tags) in enumerate(jobs):
         rows, eps, wall = run_block(sys, pol, ss, args, tags)
-        table += rows
-        episodes += eps
+        table, episodes = speedups.add_speedup(table + rows, (table + rows)[0]), episodes + eps
         walls.append(wall)
         blocks[(tags["policy"], tags["control"])] = (sys, pol, ss, eps)
-    table = speedups.add_speedup(table, table[0])
+        config = {**vars(args), "settings": [s.text for s in settings], "control_limits": repr(ctrl),
+                  "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()), "wall_s": walls,
+                  "reference": table[0]["setting"], "max_steps": jobs[0][0].cfg.max_steps,
+                  "blocks_done": f"{i + 1} of {len(jobs)}"}  # written after each program: a cut job keeps its rows
+        io.write_json(outdir / "results.json", {"config": config, "table": table})
+        io.write_csv(outdir / "table.csv", table)
+        io.write_csv(outdir / "episodes.csv", episodes)
     print_table(table)
-    outdir = Path(args.out)
-    config = {**vars(args), "settings": [s.text for s in settings], "control_limits": repr(ctrl),
-              "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()), "wall_s": walls,
-              "reference": table[0]["setting"], "max_steps": jobs[0][0].cfg.max_steps}
-    io.write_json(outdir / "results.json", {"config": config, "table": table})
-    io.write_csv(outdir / "table.csv", table)
-    io.write_csv(outdir / "episodes.csv", episodes)
     plot(table, outdir / "pareto.png")
     if args.videos:
         videos(table, blocks, args, outdir)
