@@ -22,6 +22,8 @@ def test_readme_starts_with_the_two_commands():
     assert cmds[0].startswith('pip install -e ".[test]" && python experiments/sweep_f.py')
     assert cmds[1].startswith("python -m pytest tests")
     assert (ROOT / "experiments" / "sweep_f.py").exists()
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert cmds[1].split("#")[0].strip() == ci[-1].strip(), "CI must run the README's test command"
 
 
 @pytest.mark.slow
