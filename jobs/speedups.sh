@@ -30,7 +30,7 @@ DS_METHODS=${DS_METHODS:-pte:f=0 pte:f=3 pte:f=5}
 
 collect() {  # collect DWELL DIR
   [ -f $2/manifest.json ] || run $(lim 150) $PY experiments/collect_demos.py --task single --episodes $DEMOS --batch $DEMOS \
-      --state-only --seed 1 --grasp-pause $1 --out $2; }
+      --state-only --seed 1 --demonstrator classic --grasp-pause $1 --out $2; }  # the shipped policies' demonstrator
 fit() {  # fit DATA RUN NAME: a brief state-only policy, exported params-only into $OUT/policies
   [ -f $1/manifest.json ] || { log "no dataset $1: $3 not trained"; return; }
   run $(lim $(( TRAIN_S + 90 ))) $PY experiments/train_act.py --data $1 --out $2 --preset $PRESET --state-only \
