@@ -5,6 +5,7 @@
     python experiments/compare_speedups.py --methods pte:f=0 pte:f=10 adaptive:caps=grip,fmax=20 naive:r=2
     python experiments/compare_speedups.py --control v_max=2,w_max=6,qd_max=6.28 --control-methods pte:f=0 pte:f=10
     python experiments/compare_speedups.py --methods pte:f=0 --policies runs/ds2/ckpt runs/ds3/ckpt --policy-methods pte:f=0 pte:f=5
+    python experiments/compare_speedups.py --merge runs/a runs/b --out runs/ab  # runs split across processes, one table
 
 Settings are `METHOD:key=value,...` (ptejax/speedups.py): pte, grip_now, adaptive (ptejax/schedules.py),
 chunked, naive. All settings of one (policy, env) run as ONE program; every policy and env sees the
@@ -15,6 +16,8 @@ one video of the fastest successful setting of each method.
 from __future__ import annotations
 
 import argparse
+import csv
+import json
 import time
 from pathlib import Path
 
@@ -127,6 +130,35 @@ def videos(table, blocks, args, outdir: Path) -> None:
                               label=f"{r['policy']} {r['control']} {s.text}")
 
 
+def merge(p, runs: list[str], outdir: Path) -> None:
+    """One table, episodes.csv and Pareto plot from runs that share their reference setting and episodes."""
+    results = []
+    for run in runs:
+        try:
+            results.append(json.loads((Path(run) / "results.json").read_text()))
+        except (OSError, ValueError) as e:
+            p.error(f"--merge {run}: {e}")
+    try:
+        table = speedups.merge_tables([r["table"] for r in results])
+    except ValueError as e:
+        p.error(f"--merge: {e}")
+    seen, episodes = set(), []
+    for run in runs:
+        with open(Path(run) / "episodes.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        for e in rows:
+            if (k := (e["policy"], e["control"], e["setting"], e["episode"])) not in seen:
+                seen.add(k)
+                episodes.append(e)
+    io.write_json(outdir / "results.json", {"config": {"merged_from": runs, "configs": [r["config"] for r in results]},
+                                            "table": table})
+    io.write_csv(outdir / "table.csv", table)
+    io.write_csv(outdir / "episodes.csv", episodes)
+    plot(table, outdir / "pareto.png")
+    print_table(table)
+    print(f"wrote {outdir}/results.json, table.csv, episodes.csv, pareto.png (merged from {len(runs)} runs)")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", default=str(DEFAULT_POLICY), help="the policy whose PTE f = 0 is the reference")
@@ -143,7 +175,11 @@ def main():
     p.add_argument("--seconds", type=float, default=None, help="episode horizon (default: the env's, 15 s single)")
     p.add_argument("--videos", action="store_true", help="a video of the fastest successful setting of each method")
     p.add_argument("--out", default="runs/compare_speedups")
+    p.add_argument("--merge", nargs="+", default=None, metavar="RUN",
+                   help="no rollouts: merge the results of runs on the same episodes (split across processes) into --out")
     args = p.parse_args()
+    if args.merge:
+        return merge(p, args.merge, Path(args.out))
     if args.episodes < 1 or (args.seconds is not None and not args.seconds > 0):
         p.error(f"--episodes {args.episodes} must be >= 1 and --seconds {args.seconds} > 0")
     policies = {}

@@ -188,3 +188,25 @@ def fastest(table: list[dict]) -> list[dict]:
         if r["time_mean_s"] is not None and (key not in best or r["time_mean_s"] < best[key]["time_mean_s"]):
             best[key] = r
     return list(best.values())
+
+
+def merge_tables(tables: list[list[dict]]) -> list[dict]:
+    """Tables of runs on the same episodes as one: the first's reference row, then every setting once.
+
+    Runs split across processes or jobs pair only if their reference rows (row 0, the same setting on
+    the same episodes) agree; otherwise a ValueError names the mismatch.
+    """
+    if not tables or not all(tables):
+        raise ValueError("merge_tables: expected one or more non-empty tables")
+    ref, key = tables[0][0], lambda r: (r.get("policy"), r.get("control"), r["setting"])
+    for i, t in enumerate(tables[1:], 1):
+        same = [a == b or (isinstance(a, float) and isinstance(b, float) and abs(a - b) < 1e-9)
+                for a, b in ((t[0].get(k), ref.get(k)) for k in ("setting", "episodes", "successes", "time_mean_s"))]
+        if not all(same) or key(t[0]) != key(ref):
+            raise ValueError(f"table {i}: reference row {key(t[0])} ({t[0]['successes']}/{t[0]['episodes']}) "
+                             f"does not match table 0's {key(ref)} ({ref['successes']}/{ref['episodes']}): not paired")
+    rows = {}
+    for t in tables:
+        for r in t:
+            rows.setdefault(key(r), r)
+    return add_speedup(list(rows.values()), ref)

@@ -236,3 +236,17 @@ def test_offset_stats_average_before_done():
         h, _ = hook.update(None, h, carry(f, done))
     res = hook.finish(None, h, None)
     assert float(res["f_mean"]) == 5.0 and float(res["f_grip_mean"]) == 2.0 and int(res["live_steps"]) == 2
+
+
+def test_merge_tables_pairs_on_the_reference_and_keeps_each_setting_once():
+    row = lambda s, n, t: {"policy": "p", "control": "default", "setting": s, "episodes": 10, "successes": n,
+                           "success": n / 10, "time_mean_s": t}
+    a = [row("pte:f=0", 9, 7.0), row("pte:f=5", 8, 5.0)]
+    b = [row("pte:f=0", 9, 7.0), row("naive:r=2", 7, 3.5), row("pte:f=5", 1, 1.0)]
+    merged = speedups.merge_tables([a, b])
+    assert [r["setting"] for r in merged] == ["pte:f=0", "pte:f=5", "naive:r=2"]
+    assert merged[1]["successes"] == 8 and merged[2]["speedup"] == 2.0 and merged[2]["success_vs_ref"] == pytest.approx(7 / 9)
+    with pytest.raises(ValueError, match=r"table 1: reference row .* \(8/10\) .* \(9/10\): not paired"):
+        speedups.merge_tables([a, [row("pte:f=0", 8, 7.0)]])
+    with pytest.raises(ValueError, match="non-empty"):
+        speedups.merge_tables([a, []])
