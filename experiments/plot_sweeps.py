@@ -1,0 +1,74 @@
+"""Several f-sweeps in one figure and one table: success and elapsed time against f, one curve per run.
+
+    python experiments/plot_sweeps.py --runs results/sweep_f/h200_100ep_2026-12-13="dwell 0 s" \
+        results/sweep_f/cpu_100ep_grasp_pause_2026-12-13="dwell 0.5 s" --variant pte --out runs/dwell
+
+Each RUN is a sweep_f output folder (its table.csv); LABEL names its curve. Writes OUT/table.csv
+(label, run, f, episodes, success with its 95 % Wilson interval, time of successes, speed-up over
+the run's own f = 0) and OUT/sweeps.png (success with intervals, time of successes).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+from ptejax import io
+
+
+def read(run: str, variant: str) -> list[dict]:
+    """The sweep's rows of one variant, numbers parsed."""
+    with open(Path(run) / "table.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["variant"] == variant]
+    num = lambda x: float(x) if x not in ("", "None", "nan") else None
+    return [{"f": int(r["f"]), "episodes": int(r["episodes"]), **{k: num(r[k]) for k in
+             ("success", "success_lo", "success_hi", "time_mean_s", "time_std_s", "speedup")}} for r in rows]
+
+
+def plot(curves: dict[str, list[dict]], path: Path) -> None:
+    """Success (95 % intervals) and time of successes against f, a colour per curve."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    for label, rows in curves.items():
+        f = [r["f"] for r in rows]
+        s = [100 * r["success"] for r in rows]
+        err = [[100 * (r["success"] - r["success_lo"]) for r in rows], [100 * (r["success_hi"] - r["success"]) for r in rows]]
+        a1.errorbar(f, s, yerr=err, marker="o", capsize=3, label=label)
+        t = [r["time_mean_s"] if r["time_mean_s"] is not None else float("nan") for r in rows]
+        a2.plot(f, t, marker="o", label=label)
+    a1.set(xlabel="proleptic variable f (steps)", ylabel="success (%), 95 % Wilson interval", ylim=(0, 105))
+    a2.set(xlabel="proleptic variable f (steps)", ylabel="elapsed time of successful episodes (s)")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    io.save_figure(fig, path)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--runs", nargs="+", required=True, metavar="RUN=LABEL", help="sweep_f output folders and labels")
+    p.add_argument("--variant", default="pte", help="the variant plotted (pte or grip_now)")
+    p.add_argument("--out", required=True)
+    args = p.parse_args()
+    curves, table = {}, []
+    for item in args.runs:
+        run, _, label = item.partition("=")
+        try:
+            rows = read(run, args.variant)
+        except (OSError, KeyError, ValueError) as e:
+            p.error(f"--runs {run}: {e!r}; expected a sweep_f output folder with table.csv")
+        if not rows:
+            p.error(f"--runs {run}: no rows of variant {args.variant!r}")
+        curves[label or run] = rows
+        table += [{"label": label or run, "run": run, **r} for r in rows]
+    out = Path(args.out)
+    io.write_csv(out / "table.csv", table)
+    plot(curves, out / "sweeps.png")
+    print(f"wrote {out}/table.csv, sweeps.png ({len(curves)} curves)")
+
+
+if __name__ == "__main__":
+    main()
