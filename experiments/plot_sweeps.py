@@ -3,7 +3,8 @@
     python experiments/plot_sweeps.py --runs results/sweep_f/h200_100ep_2026-12-13="dwell 0 s" \
         results/sweep_f/cpu_100ep_grasp_pause_2026-12-13="dwell 0.5 s" --variant pte --out runs/dwell
 
-Each RUN is a sweep_f output folder (its table.csv); LABEL names its curve. Writes OUT/table.csv
+Each RUN is a sweep_f output folder (its table.csv); LABEL names its curve (runs with one label, e.g.
+a sweep split by f across processes, make one curve). Writes OUT/table.csv
 (label, run, f, episodes, success with its 95 % Wilson interval, time of successes, speed-up over
 the run's own f = 0) and OUT/sweeps.png (success with intervals, time of successes).
 """
@@ -62,7 +63,7 @@ def main():
             p.error(f"--runs {run}: {e!r}; expected a sweep_f output folder with table.csv")
         if not rows:
             p.error(f"--runs {run}: no rows of variant {args.variant!r}")
-        curves[label or run] = rows
+        curves[label or run] = sorted(curves.get(label or run, []) + rows, key=lambda r: r["f"])  # a label may span runs
         table += [{"label": label or run, "run": run, **r} for r in rows]
     out = Path(args.out)
     io.write_csv(out / "table.csv", table)
