@@ -23,10 +23,10 @@ DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy"
 PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20: (2.418, 75)}
 
 
-def run(policy: str, fs: list[int], episodes: int, task: str, condition: str, m: float, seed: int,
+def run(policy_path: str, fs: list[int], episodes: int, task: str, condition: str, m: float, seed: int,
         variants=("pte",)):
     """Run the whole sweep (variant x f x episode lanes) as one program; returns (per-episode arrays, wall s, sys)."""
-    params, act_cfg, norm = policy.load(policy)
+    params, act_cfg, norm = policy.load(policy_path)
     hw = act_cfg.image_hw if act_cfg.use_images else None
     sys = env.make(env.EnvConfig(task=task, image_hw=hw))
     lay = sweep.layout(variants, fs, episodes)

@@ -35,3 +35,16 @@ def test_quickstart_runs(monkeypatch):
     exec(code.replace("steps = sys.cfg.max_steps", "steps = 40").replace("print(", "(lambda *a: None)("), scope)
     out = scope["out"]
     assert np.asarray(out["success"]).shape == (4,) and np.asarray(out["ensemble_ok"]).all()
+
+
+@pytest.mark.slow
+def test_main_command_runs_and_writes_its_table(tmp_path):
+    """The README's first command, cut to one f: it runs the shipped policy and writes its table."""
+    import subprocess
+    import sys
+    res = subprocess.run([sys.executable, str(ROOT / "experiments" / "sweep_f.py"), "--f", "0", "--videos", "0",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-800:]
+    rows = (tmp_path / "table.csv").read_text().splitlines()
+    assert rows[0].startswith("variant,f,episodes") and len(rows) == 2 and rows[1].startswith("pte,0,2,")
+    assert (tmp_path / "results.json").exists() and (tmp_path / "sweep.png").exists()
