@@ -2,7 +2,8 @@
 # Device job (one H100 call, < 9 min): the ACT train step, old against new, at the card's speed.
 # A row is preset:backbone:batch:step[:opt...]; opts: nN (N optimiser steps per jitted call, a lax.scan),
 #   lax|im2col|mixed (the convolutions), f32act (float32 activations), nofuse (separate q, k, v matmuls),
-#   noscan (transformer layers unrolled, not one lax.scan a stack),
+#   scan (each transformer stack as one lax.scan over its layers; the new step unrolls them: the scan's
+#   carry copies cost it 10 ms of 38 on an H100), noscan (unrolled, the default),
 #   f32 (float32 matmuls; rows are bf16 otherwise), state (no images), cublas (XLA_FLAGS: GEMMs by cuBLAS, no
 #   Triton GEMM autotuning: a compile-time lever). "old" is the original step (f32
 #   activations, cuDNN convs, one step a call), "new" act.runtime("new", bf16=True).
@@ -24,7 +25,7 @@ ROWS=${ROWS:-"base:cnn:256:new:n10 base:cnn:256:old small:cnn:256:new:n10 small:
   base:cnn:1024:new:n10 base:cnn:1024:old base:resnet18:256:new:n10 base:resnet18:256:old
   small:cnn:1024:new:n10 small:cnn:1024:old base:resnet18:1024:new:n10 base:resnet18:1024:old
   base:cnn:256:new:n1 base:cnn:256:new:f32act:n10 base:cnn:256:new:lax:n10 base:cnn:256:new:nofuse:n10
-  base:cnn:256:new:noscan:n10 base:cnn:256:new:n10:cublas"}
+  base:cnn:256:new:scan:n10 base:cnn:256:new:n10:cublas"}
 J=${J:-16}; SOLO=${SOLO:-0}; TRACE=${TRACE:-1}; RESERVE=${RESERVE:-230}; STEPS=${STEPS:-30}; PEAK_N=${PEAK_N:-8192}; LIMIT=${LIMIT:-200}
 EXTRA=${EXTRA:---episodes 16 --warmup 1}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
@@ -36,11 +37,12 @@ flags() {  # row -> bench_train.py flags
   local f="--preset $preset --backbone $bb --batch $batch --step $step --steps $STEPS --name ${1//:/-} $EXTRA"
   for o in ${opts//:/ }; do
     case $o in
-      n*) f="$f --steps-per-call ${o#n}" ;;
+      n[0-9]*) f="$f --steps-per-call ${o#n}" ;;
       lax|im2col|mixed) f="$f --conv-impl $o" ;;
       f32act) f="$f --act-dtype float32" ;;
       nofuse) f="$f --fuse-qkv 0" ;;
       noscan) f="$f --scan-layers 0" ;;
+      scan) f="$f --scan-layers 1" ;;
       f32) bf16="" ;;
       state) f="$f --state-only" ;;
       cublas) ;;  # an XLA flag: xla_flags

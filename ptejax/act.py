@@ -129,7 +129,9 @@ def runtime(step: str = "new", bf16: bool = False) -> dict:
     if step == "old":
         return {"matmul_dtype": dtype, "act_dtype": "float32", "conv_impl": "lax", "fuse_qkv": False,
                 "scan_layers": False}
-    return {"matmul_dtype": dtype, "act_dtype": dtype, "conv_impl": "mixed", "fuse_qkv": True, "scan_layers": True}
+    # Stacks unrolled: on an H100 the lax.scan over layers cost the base step 10 ms of 38 (copies of the
+    # stacked carries in the backward pass), more than any other lever gained (experiments/RESULTS.md).
+    return {"matmul_dtype": dtype, "act_dtype": dtype, "conv_impl": "mixed", "fuse_qkv": True, "scan_layers": False}
 
 
 PRESETS = {
