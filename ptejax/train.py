@@ -305,8 +305,11 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
                 raise NonFiniteError(f"loss {bad['loss']} / grad norm {bad['grad_norm']} at step {bad['step']}: "
                                      f"stopped; {kept}")
             if due_eval:
+                t_eval = time.time()
                 results = eval_fn(state.params, cfg, ds.norm, done)
-                eval_log.write([{"step": done, **results}])
+                # elapsed_s counts the evaluations (eval_s each, its compile in the first): subtract for train time
+                eval_log.write([{"step": done, "elapsed_s": round(time.time() - t0, 3),
+                                 "eval_s": round(time.time() - t_eval, 3), **results}])
                 best.update(results, state.params, done, meta)
             # all processes must stop at the same step: the first host past its budget stops them all
             timed_out = (max_seconds is not None and done < end
