@@ -98,3 +98,42 @@ def flush_metrics(pending, elapsed) -> list:
 def first_non_finite(rows):
     """The first row whose loss or gradient norm is not finite, or None."""
     return next((r for r in rows if not (math.isfinite(r["loss"]) and math.isfinite(r["grad_norm"]))), None)
+
+
+def train_time(rows, evals) -> tuple:
+    """(loss rows' s, eval rows' s) of training alone: elapsed_s less the evaluations run before (one leg)."""
+    ev_step = np.array([e["step"] for e in evals], float)
+    ev_s = np.array([e.get("eval_s", 0.0) for e in evals], float)
+    loss_t = [r["elapsed_s"] - ev_s[ev_step < r["step"]].sum() for r in rows]  # flushed before that step's eval
+    eval_t = [e["elapsed_s"] - ev_s[ev_step <= e["step"]].sum() for e in evals]
+    return np.array(loss_t), np.array(eval_t)
+
+
+def plot_runs(runs: dict, path):
+    """Runs side by side against training wall time: loss (log) and closed-loop success with 95 % intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for label, run in runs.items():
+        rows, evals = read_rows(Path(run) / "loss.csv"), read_rows(Path(run) / "eval.csv")
+        if evals and "elapsed_s" not in evals[0]:
+            raise ValueError(f"{run}/eval.csv has no elapsed_s column (written before it was logged)")
+        lt, et = train_time(rows, evals)
+        line, = ax.plot(lt / 60, [r["loss"] for r in rows], lw=1, label=f"{label} ({int(rows[-1]['step'])} steps)")
+        if evals:
+            rate = np.array([e["successes"] / max(e["episodes"], 1) for e in evals])
+            lo, hi = np.array([io.wilson(int(e["successes"]), int(e["episodes"])) for e in evals]).T
+            ax2.errorbar(et / 60, 100 * rate, yerr=100 * np.stack([rate - lo, hi - rate]), color=line.get_color(),
+                         marker="o", ms=3, capsize=2, label=label)
+    ax.set(xlabel="training wall time (min, evaluations excluded)", ylabel="loss", yscale="log")
+    ax2.set(xlabel="training wall time (min, evaluations excluded)", ylabel="closed-loop success at f = 0 (%)",
+            ylim=(0, 105))
+    for a in (ax, ax2):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    io.save_figure(fig, path)
+    plt.close(fig)

@@ -553,3 +553,12 @@ def test_best_checkpoint_by_success_survives_a_resume(tmp_path):
     assert resumed.value == 0.5 and not (tmp_path / policy.BEST).exists()
     resumed.update({"param_norm": 3.0}, params, 6, {})  # an eval without success keeps nothing
     assert not (tmp_path / policy.BEST).exists()
+
+
+def test_train_time_subtracts_only_the_evaluations_before(tmp_path):
+    # 10 s of training per 100 steps; evaluations at steps 100 (7 s) and 200 (3 s), logged after them
+    rows = [{"step": 100, "elapsed_s": 10.0}, {"step": 200, "elapsed_s": 27.0}, {"step": 300, "elapsed_s": 40.0}]
+    evals = [{"step": 100, "elapsed_s": 17.0, "eval_s": 7.0}, {"step": 200, "elapsed_s": 30.0, "eval_s": 3.0}]
+    lt, et = runlog.train_time(rows, evals)
+    np.testing.assert_allclose(lt, [10, 20, 30])
+    np.testing.assert_allclose(et, [10, 20])
