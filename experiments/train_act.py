@@ -5,7 +5,8 @@
 
 Writes OUT/config.json, OUT/loss.csv, OUT/loss.png, OUT/ckpt/ckpt.npz (latest, atomic) and, with
 --eval-every N, OUT/eval.csv (closed-loop f = 0 success every N steps, --eval-episodes over the
-four conditions, the same episodes each time) and OUT/ckpt_best/ckpt.npz (the best params by
+four conditions, the same episodes each time; elapsed_s and each evaluation's eval_s, so
+tools/compare_runs.py can set runs against training time) and OUT/ckpt_best/ckpt.npz (the best params by
 success). The model's state_dim and image size come from the dataset; the preset gives the rest.
 --step new (default) runs the fast train step, --step old the original one (same model function,
 same parameters; see act.runtime). A non-finite loss stops the run with exit code 1, its last
