@@ -69,6 +69,8 @@ def parse(argv=None):
     p.add_argument("--no-state", action="store_true", help="ignore the privileged state (pose + images)")
     p.add_argument("--backbone", choices=sorted(backbone.BACKBONES), default=None)
     p.add_argument("--conv-impl", choices=act.CONV_IMPLS, default=None, help="override the step's convolutions")
+    p.add_argument("--attn-impl", choices=act.ATTN_IMPLS, default=None,
+                   help="override the step's attention (cudnn: fused, on a GPU with --bf16)")
     p.add_argument("--kl-weight", type=float, default=None)
     p.add_argument("--dropout", type=float, default=None)
     p.add_argument("--log-every", type=int, default=50)
@@ -90,7 +92,7 @@ def model_config(args, manifest) -> act.ACTConfig:
     """The preset, with the step's runtime fields, overrides from the flags and shapes from the dataset."""
     keys = manifest["keys"]
     over = {**act.runtime(args.step, args.bf16), "state_dim": keys["state"]["shape"][0], "use_state": not args.no_state}
-    for name in ("use_images", "backbone", "conv_impl", "kl_weight", "dropout"):
+    for name in ("use_images", "backbone", "conv_impl", "attn_impl", "kl_weight", "dropout"):
         if getattr(args, name) is not None:
             over[name] = getattr(args, name)
     if "images" in keys:

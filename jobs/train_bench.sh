@@ -4,6 +4,7 @@
 #   lax|im2col|mixed (the convolutions), f32act (float32 activations), nofuse (separate q, k, v matmuls),
 #   scan (each transformer stack as one lax.scan over its layers; the new step unrolls them: the scan's
 #   carry copies cost it 10 ms of 38 on an H100), noscan (unrolled, the default),
+#   cudnn|xla (attention by jax.nn.dot_product_attention: cuDNN's fused kernel, or its XLA form),
 #   f32 (float32 matmuls; rows are bf16 otherwise), state (no images), cublas (XLA_FLAGS: GEMMs by cuBLAS, no
 #   Triton GEMM autotuning: a compile-time lever). "old" is the original step (f32
 #   activations, cuDNN convs, one step a call), "new" act.runtime("new", bf16=True).
@@ -39,6 +40,7 @@ flags() {  # row -> bench_train.py flags
     case $o in
       n[0-9]*) f="$f --steps-per-call ${o#n}" ;;
       lax|im2col|mixed) f="$f --conv-impl $o" ;;
+      cudnn|xla) f="$f --attn-impl $o" ;;
       f32act) f="$f --act-dtype float32" ;;
       nofuse) f="$f --fuse-qkv 0" ;;
       noscan) f="$f --scan-layers 0" ;;

@@ -39,6 +39,7 @@ CAMERAS = 3  # head, right wrist, left wrist; each a stereo pair side by side
 IMG_MEAN, IMG_STD = 0.5, 0.25  # fixed image normalisation of [0, 1] pixels
 DTYPES = ("float32", "bfloat16")
 CONV_IMPLS = ("lax", "im2col", "mixed")
+ATTN_IMPLS = ("einsum", "xla", "cudnn")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +72,7 @@ class ACTConfig:
     act_dtype: str = "float32"  # "float32" | "bfloat16": matmul/conv outputs, backbone feature maps
     fuse_qkv: bool = False  # one (D, 3D) matmul for q, k, v (the same params, concatenated at run time)
     scan_layers: bool = False  # each transformer stack as one lax.scan over its layers (a smaller program)
+    attn_impl: str = "einsum"  # "einsum" (ours) | "xla" | "cudnn" (fused, bf16 only): jax.nn.dot_product_attention
 
     def __post_init__(self):
         """Fail early, naming the field, on configs the model cannot build."""
@@ -80,6 +82,10 @@ class ACTConfig:
             raise ValueError(f"backbone={self.backbone!r}; expected one of {sorted(backbone.BACKBONES)}")
         if self.conv_impl not in CONV_IMPLS:
             raise ValueError(f"conv_impl={self.conv_impl!r}; expected one of {CONV_IMPLS}")
+        if self.attn_impl not in ATTN_IMPLS:
+            raise ValueError(f"attn_impl={self.attn_impl!r}; expected one of {ATTN_IMPLS}")
+        if self.attn_impl == "cudnn" and self.matmul_dtype != "bfloat16":
+            raise ValueError("attn_impl='cudnn' needs matmul_dtype='bfloat16' (cuDNN's fused attention is 16-bit)")
         for name in ("matmul_dtype", "act_dtype"):
             if getattr(self, name) not in DTYPES:
                 raise ValueError(f"{name}={getattr(self, name)!r}; expected one of {DTYPES}")
@@ -117,7 +123,7 @@ class ACTConfig:
         return cls(**{k: fix(k, v) for k, v in d.items()})
 
 
-RUNTIME_FIELDS = ("matmul_dtype", "act_dtype", "conv_impl", "fuse_qkv", "scan_layers")  # how it runs, not what it computes
+RUNTIME_FIELDS = ("matmul_dtype", "act_dtype", "conv_impl", "fuse_qkv", "scan_layers", "attn_impl")  # how it runs, not what it computes
 STEPS = ("old", "new")
 
 

@@ -3,7 +3,9 @@
 Matmuls follow the config's runtime fields (ptejax/layers.py); the residual stream, LayerNorm and
 softmax stay float32. With `fuse_qkv` the q, k, v projections of self-attention run as one (D, 3D)
 matmul (k, v of cross-attention as one (D, 2D)) on weights concatenated at run time: the same
-parameters and function, fewer and larger GEMMs. With `scan_layers` a stack runs as one lax.scan over
+parameters and function, fewer and larger GEMMs. With `attn_impl` "xla" or "cudnn" unmasked attention
+is jax.nn.dot_product_attention (cuDNN's flash attention on a GPU); the masked CVAE encoder (27 tokens)
+keeps the einsum form, whose masking every backend supports. With `scan_layers` a stack runs as one lax.scan over
 its layers' params, stacked at run time: a smaller program to compile.
 """
 
@@ -35,6 +37,10 @@ def attention(p, x_q, x_kv, cfg, kv_mask=None):
     h = cfg.n_heads
     q, k, v = project(p, x_q, x_kv, cfg)
     q, k, v = (y.reshape(y.shape[0], h, -1) for y in (q, k, v))  # (T, H, Dh)
+    if cfg.attn_impl != "einsum" and kv_mask is None:  # fused: the (H, Tq, Tk) scores never reach memory
+        out = jax.nn.dot_product_attention(q.astype(cfg.mdt), k.astype(cfg.mdt), v.astype(cfg.mdt),
+                                           implementation=cfg.attn_impl).astype(cfg.adt)
+        return dense(p["o"], out.reshape(x_q.shape[0], -1), cfg)
     scores = jnp.einsum("qhd,khd->hqk", q.astype(cfg.mdt), k.astype(cfg.mdt),
                         preferred_element_type=cfg.adt).astype(jnp.float32) / math.sqrt(q.shape[-1])
     if kv_mask is not None:

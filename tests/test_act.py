@@ -172,6 +172,47 @@ def test_new_runtime_fields_keep_the_model_function(tiny):
         act.runtime("fast")
 
 
+def np_attention(p, xq, xkv, h, mask=None):
+    """Multi-head attention in float64 NumPy: softmax(q k^T / sqrt(dh)) v per head, then the output projection."""
+    lin = lambda d, x: x.astype(np.float64) @ np.asarray(d["w"], np.float64) + np.asarray(d["b"], np.float64)
+    heads = lambda y: y.reshape(y.shape[0], h, -1).transpose(1, 0, 2)  # (H, T, dh)
+    q, k, v = heads(lin(p["q"], xq)), heads(lin(p["k"], xkv)), heads(lin(p["v"], xkv))
+    s = q @ k.transpose(0, 2, 1) / np.sqrt(q.shape[-1])
+    if mask is not None:
+        s = np.where(mask[None, None, :], s, -np.inf)
+    w = np.exp(s - s.max(-1, keepdims=True))
+    w /= w.sum(-1, keepdims=True)
+    return lin(p["o"], (w @ v).transpose(1, 0, 2).reshape(xq.shape[0], -1))
+
+
+@pytest.mark.parametrize("impl", ["einsum", "xla"])
+def test_attention_matches_numpy(impl):
+    """Both attention forms (ours, jax.nn.dot_product_attention's XLA one) against float64 NumPy, masked too."""
+    from ptejax import transformer
+    cfg = act.preset("tiny", attn_impl=impl)
+    p = layers.materialize(jax.random.PRNGKey(0), transformer.attn_spec(cfg.d_model))
+    p = {n: {"w": d["w"], "b": 0.1 * jax.random.normal(jax.random.PRNGKey(9 + i), d["b"].shape)}  # nonzero biases
+         for i, (n, d) in enumerate(sorted(p.items()))}
+    xq, xkv = (np.asarray(jax.random.normal(jax.random.PRNGKey(i), (t, cfg.d_model))) for i, t in ((1, 7), (2, 11)))
+    mask = np.arange(11) < 8
+    for kv, m in ((xkv, None), (xq, None), (xkv, mask)):
+        out = transformer.attention(p, xq, kv, cfg, None if m is None else jnp.asarray(m))
+        np.testing.assert_allclose(out, np_attention(p, xq, kv, cfg.n_heads, m), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="attn_impl='flash'; expected one of"):
+        act.preset("tiny", attn_impl="flash")
+    with pytest.raises(ValueError, match="attn_impl='cudnn' needs matmul_dtype='bfloat16'"):
+        act.preset("tiny", attn_impl="cudnn")
+
+
+def test_fused_attention_keeps_the_model_function(tiny):
+    """The whole policy with attn_impl='xla' (the fused call's CPU form): the same chunk as the einsum form."""
+    cfg, params = tiny
+    obs, actions = example(cfg)
+    ref = APPLY(params, cfg, obs, actions, np.zeros(25, bool))[0]
+    out = APPLY(params, act.preset("tiny", state_dim=S, attn_impl="xla"), obs, actions, np.zeros(25, bool))[0]
+    np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4)
+
+
 def np_group_norm(x, groups, eps=1e-5):
     """GroupNorm in float64 NumPy (unit scale, zero bias)."""
     n, h, w, c = x.shape
