@@ -47,6 +47,7 @@ def parse(argv=None):
     p.add_argument("--act-dtype", choices=act.DTYPES, default=None, help="override the step's")
     p.add_argument("--fuse-qkv", type=int, choices=(0, 1), default=None, help="override the step's")
     p.add_argument("--scan-layers", type=int, choices=(0, 1), default=None, help="override the step's")
+    p.add_argument("--dropout", type=float, default=None, help="override the preset's")
     p.add_argument("--attn-impl", choices=act.ATTN_IMPLS, default=None, help="override the step's attention")
     p.add_argument("--state-only", action="store_true")
     p.add_argument("--backbone", choices=sorted(backbone.BACKBONES), default=None)
@@ -75,7 +76,7 @@ def parse(argv=None):
 def model_config(args) -> act.ACTConfig:
     """The benchmarked config: preset, step's runtime fields, overrides."""
     over = {**act.runtime(args.step, args.bf16), "state_dim": args.state_dim, "use_images": not args.state_only}
-    for name in ("conv_impl", "act_dtype", "backbone", "attn_impl"):
+    for name in ("conv_impl", "act_dtype", "backbone", "attn_impl", "dropout"):
         if getattr(args, name) is not None:
             over[name] = getattr(args, name)
     for name in ("fuse_qkv", "scan_layers"):
@@ -182,7 +183,7 @@ def bench(args) -> dict:
     res = {"name": args.name, "preset": args.preset, "backbone": cfg.backbone, "step": args.step,
            "steps_per_call": n, "batch": args.batch, "images": cfg.use_images, "matmul_dtype": cfg.matmul_dtype,
            "act_dtype": cfg.act_dtype, "conv_impl": cfg.conv_impl, "fuse_qkv": cfg.fuse_qkv, "scan_layers": cfg.scan_layers,
-           "attn_impl": cfg.attn_impl, "devices": mesh.size,
+           "attn_impl": cfg.attn_impl, "dropout": cfg.dropout, "prng": jax.config.jax_default_prng_impl, "devices": mesh.size,
            "device_kind": jax.devices()[0].device_kind, "jax": jax.__version__, "lower_s": t1 - t0, "compile_s": t2 - t1,
            "analytic_gflop_per_step": 3 * fwd * args.batch / 1e9}
     if args.compile_only:  # XLA's count of the one-step program (a scan's cost analysis counts its body once)

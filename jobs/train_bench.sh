@@ -5,7 +5,8 @@
 #   scan (each transformer stack as one lax.scan over its layers; the new step unrolls them: the scan's
 #   carry copies cost it 10 ms of 38 on an H100), noscan (unrolled, the default),
 #   cudnn|xla (attention by jax.nn.dot_product_attention: cuDNN's fused kernel, or its XLA form),
-#   f32 (float32 matmuls; rows are bf16 otherwise), state (no images), cublas (XLA_FLAGS: GEMMs by cuBLAS, no
+#   nodrop (dropout 0: what the dropout masks cost), rbg (JAX_DEFAULT_PRNG_IMPL=rbg: the masks' random bits
+#   by XLA's RngBitGenerator instead of threefry), f32 (float32 matmuls; rows are bf16 otherwise), state (no images), cublas (XLA_FLAGS: GEMMs by cuBLAS, no
 #   Triton GEMM autotuning: a compile-time lever). "old" is the original step (f32
 #   activations, cuDNN convs, one step a call), "new" act.runtime("new", bf16=True).
 # Phases: (1) this card's bf16 matmul peak (MFU's denominator); (2) every row lowered and compiled into
@@ -41,6 +42,8 @@ flags() {  # row -> bench_train.py flags
       n[0-9]*) f="$f --steps-per-call ${o#n}" ;;
       lax|im2col|mixed) f="$f --conv-impl $o" ;;
       cudnn|xla) f="$f --attn-impl $o" ;;
+      nodrop) f="$f --dropout 0" ;;
+      rbg) ;;  # an environment variable: row_env
       f32act) f="$f --act-dtype float32" ;;
       nofuse) f="$f --fuse-qkv 0" ;;
       noscan) f="$f --scan-layers 0" ;;
@@ -56,10 +59,11 @@ flags() {  # row -> bench_train.py flags
 xla_flags() {  # row -> XLA_FLAGS: the caller's and the row's (no stray space: XLA takes " " for a flag file)
   local e=""; case $1 in *:cublas*) e="--xla_gpu_enable_triton_gemm=false" ;; esac
   echo "${XLA_FLAGS:-}${XLA_FLAGS:+${e:+ }}$e"; }
+row_env() { case $1 in *:rbg*) echo JAX_DEFAULT_PRNG_IMPL=rbg ;; *) echo JAX_DEFAULT_PRNG_IMPL=threefry2x32 ;; esac; }
 left() { echo $(( DEADLINE - ($(date +%s) - T0) )); }
 compile_row() {  # compile_row ROW: lower + compile into the cache, bounded by LIMIT and the deadline less RESERVE
   local n=${1//:/-} t=$LIMIT; [ $(( $(left) - RESERVE )) -lt $t ] && t=$(( $(left) - RESERVE ))
-  XLA_PYTHON_CLIENT_PREALLOCATE=false XLA_FLAGS="$(xla_flags $1)" timeout $t $BENCH $(flags $1) --compile-only \
+  XLA_PYTHON_CLIENT_PREALLOCATE=false XLA_FLAGS="$(xla_flags $1)" env $(row_env $1) timeout $t $BENCH $(flags $1) --compile-only \
     --out $R/$n.compile.json \
     > $R/$n.compile.log 2>&1; log "compiled $n: exit $? ($(grep -o '"compile_s": [0-9.]*' $R/$n.compile.json 2>/dev/null))"
 }
@@ -80,7 +84,7 @@ for row in $ROWS; do
   n=${row//:/-}
   [ -f $R/$n.compile.json ] || { log "skipped $n: not compiled"; continue; }
   more=""; [ $first = 1 ] && [ $TRACE = 1 ] && more="--trace $R/trace --breakdown"; first=0
-  run $LIMIT env XLA_FLAGS="$(xla_flags $row)" $BENCH $(flags $row) --peak-json $R/peak.json --out $R/$n.json $more
+  run $LIMIT env XLA_FLAGS="$(xla_flags $row)" $(row_env $row) $BENCH $(flags $row) --peak-json $R/peak.json --out $R/$n.json $more
 done
 run 60 $BENCH --table $R
 log done
