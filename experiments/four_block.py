@@ -21,25 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import cli, env, executor, expert, metrics, policy, rollout, rollout_metrics, sweep
+from ptejax import cli, env, expert, metrics, policy, rollout_metrics, sweep
 from ptejax import four_block as fb
-
-
-def run_policy(path: str, fs: list[int], episodes: int, m: float, seed: int, batch: int,
-               mcfg: metrics.MetricsConfig, seconds: float | None):
-    """All (f, episode) lanes: per-lane dict of arrays, wall seconds and the env."""
-    params, act_cfg, norm = policy.load(path)
-    hw = tuple(act_cfg.image_hw) if act_cfg.use_images else None
-    sys_ = env.make(env.EnvConfig(task="four", image_hw=hw, max_seconds=seconds))
-    spec = rollout.PolicySpec(act_cfg=act_cfg)
-    f_lane = np.repeat(fs, episodes)
-    ep = np.tile(np.arange(episodes), len(fs))
-    keys = np.asarray(sweep.episode_keys(seed, ep))
-    run = lambda k, c, f: rollout_metrics.policy_episodes(sys_, spec, params, norm, k, c, executor.lanes(f, m),
-                                                          sys_.cfg.max_steps, mcfg)
-    t0 = time.time()
-    out = fb.batched(run, len(f_lane), batch, keys, ep % 4, f_lane)
-    return out | {"episode": ep}, time.time() - t0, sys_
 
 
 def run_expert(episodes: int, seed: int, batch: int, mcfg: metrics.MetricsConfig,
@@ -108,7 +91,7 @@ def main():
     fs, episodes, n_exp = sizes(args)
     batch = device_batch(args.batch, len(fs) * episodes)
     mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
-    out, wall, sys_ = run_policy(args.policy, fs, episodes, args.m, args.seed, batch, mcfg, args.seconds)
+    out, wall, sys_ = fb.run_policy(policy.load(args.policy), fs, episodes, args.m, args.seed, batch, mcfg, args.seconds)
     print(f"{len(out['f'])} policy episodes x {sys_.cfg.max_steps} steps in {wall:.0f} s incl. compile "
           f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")
     demo, demo_out, demo_wall = None, None, 0.0

@@ -41,7 +41,7 @@ def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
             sys_, spec, params, norm, np.asarray(keys)[idx], e % 4, executor.lanes(f_lane[idx], args.m),
             sys_.cfg.max_steps, mcfg, starts=(np.asarray(pos)[e], np.asarray(yaw)[e]))))
     out = {k: np.concatenate([o[k] for o in outs])[:len(lanes)] for k in outs[0]}
-    return out | {"episode": ep, "object": np.full(len(lanes), name),
+    return out | {"episode": ep, "f": f_lane, "object": np.full(len(lanes), name),  # f: out's is [arm, grip]
                   "box_colour": objects.box_colour(out["box"][:, 0], out["swapped"])}
 
 

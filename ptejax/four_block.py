@@ -5,10 +5,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import time
+
 import jax
 import numpy as np
 
-from ptejax import io, metrics
+from ptejax import env, executor, io, metrics, rollout, rollout_metrics, sweep
 
 
 PAPER = {"f0": {"episodes": 60, "success": 0.65, "colour_error": 0.12, "covariate_shift": 0.18,
@@ -26,6 +28,24 @@ def batched(run, n: int, batch: int, *lanes) -> dict:
         idx = np.minimum(np.arange(s, s + batch), n - 1)  # pad by repeating the last lane
         outs.append(jax.device_get(run(*[np.asarray(x)[idx] for x in lanes])))
     return {k: np.concatenate([o[k] for o in outs])[:n] for k in outs[0]}
+
+
+def run_policy(loaded, fs: list[int], episodes: int, m: float, seed: int, batch: int,
+               mcfg: metrics.MetricsConfig, seconds: float | None = None) -> tuple[dict, float, env.Sys]:
+    """Every (f, episode) lane of a loaded policy (params, act_cfg, norm) on four blocks: per-lane arrays,
+    wall seconds and the env. Episode e has condition e % 4 and key fold_in(seed, e) for every f."""
+    params, act_cfg, norm = loaded
+    hw = tuple(act_cfg.image_hw) if act_cfg.use_images else None
+    sys_ = env.make(env.EnvConfig(task="four", image_hw=hw, max_seconds=seconds))
+    spec = rollout.PolicySpec(act_cfg=act_cfg)
+    f_lane = np.repeat(fs, episodes)
+    ep = np.tile(np.arange(episodes), len(fs))
+    keys = np.asarray(sweep.episode_keys(seed, ep))
+    run = lambda k, c, f: rollout_metrics.policy_episodes(sys_, spec, params, norm, k, c, executor.lanes(f, m),
+                                                          sys_.cfg.max_steps, mcfg)
+    t0 = time.time()
+    out = batched(run, len(f_lane), batch, keys, ep % 4, f_lane)
+    return out | {"episode": ep, "f": f_lane}, time.time() - t0, sys_  # f: the lane's (out's is [arm, grip])
 
 
 def summarise(out: dict, sel: np.ndarray) -> dict:

@@ -52,3 +52,20 @@ def test_an_empty_record_is_refused(tmp_path):
     (tmp_path / "episodes.csv").write_text("f,episode,class\n")
     with pytest.raises(ValueError, match="no episodes"):
         four_block.read_episodes(tmp_path / "episodes.csv")
+
+
+@pytest.mark.slow
+def test_run_policy_lanes_carry_their_requested_f():
+    """A tiny random policy's lanes on four blocks: one row per requested f, paired episodes and conditions."""
+    import jax
+    import jax.numpy as jnp
+    from ptejax import act, env
+    cfg = act.preset("tiny", use_images=False, state_dim=env.EnvConfig(task="four").state_dim)
+    norm = {k: {"mean": jnp.zeros(d), "std": jnp.ones(d)} for k, d in
+            (("pose", 26), ("state", cfg.state_dim), ("action", 26))}
+    loaded = act.init(jax.random.PRNGKey(0), cfg), cfg, norm
+    out, _, sys_ = four_block.run_policy(loaded, [0, 3], 3, 0.05, 0, 4, metrics.MetricsConfig(), seconds=0.2)
+    assert out["f"].tolist() == [0, 0, 0, 3, 3, 3] and out["episode"].tolist() == [0, 1, 2] * 2
+    assert out["condition"].tolist() == [0, 1, 2] * 2 and sys_.cfg.max_steps == 4
+    rows = four_block.table(out, [0, 3])
+    assert [r["episodes"] for r in rows] == [3, 3] and all(r["success"] == 0.0 for r in rows)
