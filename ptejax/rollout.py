@@ -83,6 +83,7 @@ class Carry:
     ens: ensemble.EnsembleState  # the action selection's state (executor.init)
     prev: dict  # the policy's observation at t-1
     ok: jax.Array  # () bool: every action so far was a valid, finite selection
+    bias: jax.Array  # (N, 3) added to the block positions the policy reads (a perception error; zeros: none)
 
 
 def policy_obs(obs: dict, act_cfg) -> dict:
@@ -91,26 +92,47 @@ def policy_obs(obs: dict, act_cfg) -> dict:
     return {k: obs[k] for k in keys}
 
 
+def perceive(obs: dict, act_cfg, bias: jax.Array) -> dict:
+    """What the policy reads, with `bias` (N, 3) added to each block's position in the privileged state."""
+    seen = policy_obs(obs, act_cfg)
+    if act_cfg.use_state:
+        n = bias.shape[0]
+        blocks = jnp.asarray(seen["state"][:n * env.BLOCK_FEATURES]).reshape(n, env.BLOCK_FEATURES)
+        blocks = blocks.at[:, :3].add(bias)
+        seen["state"] = jnp.concatenate([blocks.ravel(), seen["state"][n * env.BLOCK_FEATURES:]])
+    return seen
+
+
+def perception_bias(keys: jax.Array, sigmas, n_blocks: int) -> jax.Array:
+    """Per-episode position errors (B, N, 3): sigma (B,) metres times a unit normal from each episode key.
+
+    The unit draw depends on the key alone, so every sigma of one episode errs in the same direction."""
+    unit = jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(k, 0x5E5E), (n_blocks, 3)))(jnp.asarray(keys))
+    return jnp.asarray(sigmas, jnp.float32)[:, None, None] * unit
+
+
 def history(prev: dict, cur: dict) -> dict:
     """Stack the observations at t-1 and t: each leaf (2, ...)."""
     return jax.tree.map(lambda a, b: jnp.stack([a, b]), prev, cur)
 
 
-def init(sys: env.Sys, spec: PolicySpec, key, condition, start=None) -> Carry:
-    """Reset one env (start = (pos (N, 3), yaw (N,)) overrides the block layout) and an empty ensembler."""
+def init(sys: env.Sys, spec: PolicySpec, key, condition, start=None, bias=None) -> Carry:
+    """Reset one env (start = (pos (N, 3), yaw (N,)) overrides the block layout) and an empty ensembler;
+    bias (N, 3): the error of the block positions the policy reads (None: none)."""
     state = env.reset(sys, key, condition)
     if start is not None:
         state = env.set_blocks(sys, state, start[0], start[1])
+    bias = jnp.zeros((sys.cfg.n_blocks, 3)) if bias is None else jnp.asarray(bias, jnp.float32)
     return Carry(state=state, ens=executor.init(spec.act_cfg.chunk),
-                 prev=policy_obs(state.obs, spec.act_cfg), ok=jnp.array(True))
+                 prev=perceive(state.obs, spec.act_cfg, bias), ok=jnp.array(True), bias=bias)
 
 
 def step(sys: env.Sys, spec: PolicySpec, params, norm, lane: executor.Lane, carry: Carry) -> Carry:
     """One closed-loop control step of one env: observe -> ACT (z = 0) -> action selection -> physics."""
-    cur = policy_obs(carry.state.obs, spec.act_cfg)
+    cur = perceive(carry.state.obs, spec.act_cfg, carry.bias)
     chunk = act.infer(params, spec.act_cfg, norm, history(carry.prev, cur))  # (k, 26)
     ens, a, ok = executor.act(carry.ens, chunk, lane, newest_first=spec.newest_first)
-    return Carry(state=env.step(sys, carry.state, a), ens=ens, prev=cur, ok=carry.ok & ok)
+    return Carry(state=env.step(sys, carry.state, a), ens=ens, prev=cur, ok=carry.ok & ok, bias=carry.bias)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,9 +172,9 @@ def run(sys: env.Sys, spec: PolicySpec, params, norm, lane, carry: Carry, steps:
 
 
 def policy_episode(sys: env.Sys, spec: PolicySpec, params, norm, key, condition, lane, steps: int,
-                   start=None, hook: Hook = Hook()) -> dict:
+                   start=None, hook: Hook = Hook(), bias=None) -> dict:
     """One closed-loop episode; returns the per-episode outcome dict (and the hook's results)."""
-    carry, h, recs = run(sys, spec, params, norm, lane, init(sys, spec, key, condition, start), steps, hook)
+    carry, h, recs = run(sys, spec, params, norm, lane, init(sys, spec, key, condition, start, bias), steps, hook)
     trace = {} if recs is None else {"trace": recs}  # (steps, ...) records of a hook that emits them
     return (outcome(carry.state, lane.f, condition) | {"ensemble_ok": carry.ok, "m": lane.m}
             | hook.finish(sys, h, carry) | trace)
@@ -175,19 +197,20 @@ def shardings(n: int):
 
 
 @functools.partial(jax.jit, static_argnames=("spec", "steps", "hook"))
-def _policy_episodes(sys, spec, params, norm, keys, conditions, lanes, starts, steps, hook):
-    def run(shared, keys, conditions, lanes, starts):  # one device's lanes
-        run_one = lambda k, c, lane, s: policy_episode(*shared[:1], spec, *shared[1:], k, c, lane, steps, s, hook)
-        return jax.vmap(run_one)(keys, conditions, lanes, starts)
-    return distributed.per_device(run)((sys, params, norm), keys, conditions, lanes, starts)  # no cross-device traffic
+def _policy_episodes(sys, spec, params, norm, keys, conditions, lanes, starts, biases, steps, hook):
+    def run(shared, keys, conditions, lanes, starts, biases):  # one device's lanes
+        run_one = lambda k, c, lane, s, b: policy_episode(*shared[:1], spec, *shared[1:], k, c, lane, steps, s, hook, b)
+        return jax.vmap(run_one)(keys, conditions, lanes, starts, biases)
+    return distributed.per_device(run)((sys, params, norm), keys, conditions, lanes, starts, biases)  # no cross-device traffic
 
 
 def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditions, lanes: executor.Lane,
-                    steps: int, starts=None, hook: Hook = Hook()) -> dict:
+                    steps: int, starts=None, hook: Hook = Hook(), biases=None) -> dict:
     """A flat batch of closed-loop rollouts as ONE program, sharded over all processes' devices.
 
     keys (B, 2), conditions (B,), lanes: a batch of executor.Lane (executor.lanes(fs, ms)); optional
-    starts = (pos (B, N, 3), yaw (B, N)) replace the reset's block layout; B a multiple of the device
+    starts = (pos (B, N, 3), yaw (B, N)) replace the reset's block layout; optional biases (B, N, 3)
+    are errors of the block positions a state-reading policy sees (perception_bias); B a multiple of the device
     count. The lanes are checked once here (f in [0, k), finite m). Returns NumPy, all B lanes on every process.
     """
     executor.check(lanes, spec.act_cfg.chunk)
@@ -195,4 +218,4 @@ def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditio
     put = lambda x: None if x is None else distributed.put_lanes(jax.tree.map(jnp.asarray, x), shard)
     sys, params, norm = distributed.put_lanes((sys, params, norm), repl)
     return distributed.gather(_policy_episodes(sys, spec, params, norm, put(keys), put(conditions), put(lanes),
-                                               put(starts), steps, hook))
+                                               put(starts), put(biases), steps, hook))

@@ -8,6 +8,8 @@ A *setting* is one method with its parameters, written `METHOD:key=value,...`:
                              grip=G caps the grip offset (default fmax; 0: grip_now)
     chunked:n=25             ACT without ensembling: a query every n steps, the chunk open loop
     naive:r=2                chunked, every r-th action of the chunk (n defaults to the whole chunk)
+    pte:f=0,sigma=0.005      any method with sigma=S: a state-reading policy sees each block's position
+                             off by a per-episode N(0, S^2) error per axis (metres; rollout.perception_bias)
 
 Every setting of one (policy, env) is a block of lanes of ONE rollout.policy_episodes call; episode e
 has key fold_in(PRNGKey(seed), e) (as in sweep_f) in every setting, policy and env, so all rows are
@@ -27,6 +29,7 @@ from ptejax import distributed, env, executor, io, rollout, schedules, sweep
 METHODS = ("pte", "grip_now", "adaptive", "chunked", "naive")
 KEYS = {"pte": {"f", "m"}, "grip_now": {"f", "m"}, "chunked": {"n", "r"}, "naive": {"n", "r"},
         "adaptive": {"caps", "fmax", "fmin", "grip", "m"} | set(schedules.PARAMS)}
+KEYS = {m: keys | {"sigma"} for m, keys in KEYS.items()}  # every method: the perception error
 INTS = {"f", "fmax", "fmin", "grip", "n", "r"}
 
 
@@ -68,6 +71,8 @@ def parse(text: str, k: int) -> Setting:
         except ValueError:
             raise ValueError(f"setting {text!r}: {key}={val!r} is not {'an int' if key in INTS else 'a number'}") from None
     s = Setting(method, tuple(params), text)
+    if not (np.isfinite(s.get("sigma", 0.0)) and s.get("sigma", 0.0) >= 0):
+        raise ValueError(f"setting {text!r}: sigma={s.get('sigma')!r}; allowed a finite number of metres >= 0")
     executor.check(lane_batch([s], k), k)  # refuse out-of-range values now, with the executor's message
     return s
 
@@ -127,10 +132,15 @@ def run(sys: env.Sys, spec: rollout.PolicySpec, params, norm, settings, episodes
     n = len(settings) * episodes
     pad = distributed.pad_to_devices(n)
     ep = np.concatenate([np.tile(np.arange(episodes), len(settings)), np.arange(pad) % episodes])
-    lanes = lane_batch([s for s in settings for _ in range(episodes)] + [settings[0]] * pad, spec.act_cfg.chunk)
-    out = rollout.policy_episodes(sys, spec, params, norm, sweep.episode_keys(seed, ep),
-                                  sweep.conditions(ep, condition), lanes, steps or sys.cfg.max_steps,
-                                  hook=OffsetStats())
+    per_lane = [s for s in settings for _ in range(episodes)] + [settings[0]] * pad
+    lanes, keys = lane_batch(per_lane, spec.act_cfg.chunk), sweep.episode_keys(seed, ep)
+    sigmas = np.array([s.get("sigma", 0.0) for s in per_lane])
+    if sigmas.any() and not spec.act_cfg.use_state:
+        raise ValueError(f"sigma={sigmas.max()}: a perception error needs a policy that reads the block state; "
+                         "this one reads images only")
+    biases = rollout.perception_bias(keys, sigmas, sys.cfg.n_blocks) if sigmas.any() else None
+    out = rollout.policy_episodes(sys, spec, params, norm, keys, sweep.conditions(ep, condition), lanes,
+                                  steps or sys.cfg.max_steps, hook=OffsetStats(), biases=biases)
     out = {k: np.asarray(v)[:n] for k, v in out.items()}
     out["setting"] = np.repeat(np.arange(len(settings)), episodes)
     out["episode"] = ep[:n]

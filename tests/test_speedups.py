@@ -210,7 +210,8 @@ def test_settings_parse_into_lanes():
 
 @pytest.mark.parametrize("text, msg", [("fast:f=1", "method"), ("pte:g=1", "keys"), ("pte:f=x", "an int"),
                                        ("adaptive:caps=grip+wobble", "caps"), ("pte:f=30", "outside"),
-                                       ("naive:r=3,n=10", "r \\(n - 1\\)")])
+                                       ("naive:r=3,n=10", "r \\(n - 1\\)"), ("pte:f=0,sigma=-0.01", "sigma"),
+                                       ("pte:f=0,sigma=nan", "sigma")])
 def test_bad_settings_are_refused(text, msg):
     with pytest.raises(ValueError, match=msg):
         speedups.parse(text, K)

@@ -94,6 +94,23 @@ def test_same_seed_same_trajectories(sweep_run):
     assert np.asarray(a["ensemble_ok"]).all() and np.asarray(a["f"]).tolist() == [[f, f] for f in FS]
 
 
+@pytest.mark.slow
+def test_a_perception_error_moves_the_reach_with_it(single_sys, sweep_run):
+    """A policy told the block is 3 cm off reaches toward where it is told; zero error is no error, bit for bit."""
+    run, spec, params, norm = sweep_run
+    bias = np.zeros((4, 1, 3), np.float32)
+    bias[0, 0, 0], bias[1, 0, 1] = 0.03, -0.03
+    seen = rollout.policy_episodes(single_sys, spec, params, norm, sweep.episode_keys(1, range(4)), np.arange(4) % 4,
+                                   executor.lanes(np.zeros(4, int), 0.05), STEPS, hook=rollout.LastObs(), biases=bias)
+    truth = run(1, [0, 0, 0, 0])
+    tcp = lambda o: np.asarray(o["last_pose"]).reshape(4, 2, 13)[:, :, :3]  # (episode, arm, xyz)
+    moved = tcp(seen) - tcp(truth)
+    for e in (0, 1):  # the arm at the block follows the error by most of it
+        along = moved[e] @ bias[e, 0] / 0.03 ** 2  # (2,) per arm, 1 = all of it
+        assert 0.5 < along.max() < 1.2, moved[e]
+    np.testing.assert_array_equal(moved[2:], 0.0)
+
+
 def test_bad_lanes_are_refused(single_sys, sweep_run):
     _, spec, params, norm = sweep_run
     call = lambda lanes: rollout.policy_episodes(single_sys, spec, params, norm, sweep.episode_keys(0, range(4)),
@@ -132,3 +149,25 @@ def test_non_finite_action_is_reported():
     ens, a, ok = executor.act(executor.init(k), np.full((k, 26), np.nan, np.float32),
                               one_lane([0, 0]))
     assert not bool(ok)
+
+
+def test_perceive_shifts_only_the_block_positions():
+    from types import SimpleNamespace
+    cfg = SimpleNamespace(use_state=True, use_images=False)
+    state = np.arange(2 * 6 + 2, dtype=np.float32)  # two blocks of (pos, cos, sin, is_blue), two flags
+    bias = np.array([[0.1, 0.2, 0.3], [-1.0, -2.0, -3.0]], np.float32)
+    seen = rollout.perceive({"pose": np.zeros(26), "state": state, "images": None}, cfg, bias)
+    want = state.copy()
+    want[[0, 1, 2, 6, 7, 8]] += bias.ravel()
+    np.testing.assert_allclose(np.asarray(seen["state"]), want)
+    assert set(seen) == {"pose", "state"}
+
+
+def test_perception_bias_scales_one_direction_per_episode():
+    keys = sweep.episode_keys(0, [0, 0, 1])
+    b = np.asarray(rollout.perception_bias(keys, [0.01, 0.02, 0.01], 4))  # (3, 4, 3)
+    assert b.shape == (3, 4, 3) and np.abs(b[0]).max() > 0
+    np.testing.assert_allclose(b[1], 2 * b[0], rtol=1e-6)  # the same episode errs the same way, scaled
+    assert np.abs(b[2] - b[0]).max() > 1e-3  # another episode, another error
+    assert np.std(np.asarray(rollout.perception_bias(sweep.episode_keys(0, range(400)), np.full(400, 0.01), 1))) \
+        == pytest.approx(0.01, rel=0.1)
