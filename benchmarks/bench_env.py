@@ -79,18 +79,11 @@ def main():
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--breakdown", type=int, default=0, metavar="B",
                    help="instead: bare physics vs the whole env.step at batch B (where the time goes)")
-    p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
-    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 3)")
-    p.add_argument("--max-geom-pairs", type=env.count_arg, default="auto",
-                   help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
-    p.add_argument("--max-contact-points", type=env.count_arg, default="auto",
-                   help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (env.CONTACT_POINTS)")
+    env.add_physics_arguments(p)
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (the same physics)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()
-    sys = env.make(env.EnvConfig(task=args.task, solver_iterations=args.iterations, ls_iterations=args.ls_iterations,
-                                 substep_unroll=args.unroll, max_geom_pairs=args.max_geom_pairs,
-                                 max_contact_points=args.max_contact_points))
+    sys = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, **env.physics_kwargs(args)))
     steps = args.steps or sys.cfg.max_steps
     if args.breakdown:
         r = breakdown(sys, args.breakdown, args.steps or 20)

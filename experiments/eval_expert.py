@@ -57,20 +57,14 @@ def main():
     p.add_argument("--tasks", nargs="+", default=["single", "four"], choices=sorted(env.TASKS))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--merge", nargs="+", default=None, help="pool these expert_eval.json files instead")
-    p.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
-    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 3)")
-    p.add_argument("--max-geom-pairs", type=env.count_arg, default="auto",
-                   help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
-    p.add_argument("--max-contact-points", type=env.count_arg, default="auto",
-                   help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (env.CONTACT_POINTS)")
+    env.add_physics_arguments(p)
     p.add_argument("--out", default="runs/expert")
     expert.add_arguments(p)
     args = p.parse_args()
     if args.episodes < 1 or (args.batch is not None and not (1 <= args.batch and 4 * args.episodes % args.batch == 0)):
         p.error(f"--episodes {args.episodes}, --batch {args.batch}: allowed --episodes >= 1 and a --batch >= 1 "
                 "that divides 4 x --episodes (one compile per batch size)")
-    env_kw = dict(solver_iterations=args.iterations, ls_iterations=args.ls_iterations,
-                  max_geom_pairs=args.max_geom_pairs, max_contact_points=args.max_contact_points)
+    env_kw = env.physics_kwargs(args)
     try:
         ecfgs = {t: expert.from_arguments(t, args) for t in args.tasks}
         env.EnvConfig(**env_kw)

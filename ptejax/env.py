@@ -43,6 +43,23 @@ def count_arg(text: str) -> int | str | None:
     return {"auto": "auto", "all": None}[text] if text in ("auto", "all") else int(text)
 
 
+def add_physics_arguments(parser) -> None:
+    """The solver and contact-budget flags of the scripts that change the physics (physics_kwargs reads them)."""
+    parser.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
+    parser.add_argument("--ls-iterations", type=int, default=None,
+                        help="line-search iterations (default: the scene's 3)")
+    parser.add_argument("--max-geom-pairs", type=count_arg, default="auto",
+                        help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
+    parser.add_argument("--max-contact-points", type=count_arg, default="auto",
+                        help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (env.CONTACT_POINTS)")
+
+
+def physics_kwargs(args) -> dict:
+    """The EnvConfig fields set by add_physics_arguments' flags."""
+    return dict(solver_iterations=args.iterations, ls_iterations=args.ls_iterations,
+                max_geom_pairs=args.max_geom_pairs, max_contact_points=args.max_contact_points)
+
+
 BLOCK_FEATURES = 6  # per block in obs["state"]: pos (3), cos 2yaw, sin 2yaw, is_blue
 
 
