@@ -32,7 +32,7 @@ from pathlib import Path
 
 import jax
 
-from ptejax import act, backbone, checkpoint, collect, data, distributed, evaluate, optim, train
+from ptejax import act, backbone, checkpoint, collect, data, distributed, env, evaluate, optim, train
 
 
 def parse(argv=None):
@@ -71,6 +71,8 @@ def parse(argv=None):
     p.add_argument("--conv-impl", choices=act.CONV_IMPLS, default=None, help="override the step's convolutions")
     p.add_argument("--attn-impl", choices=act.ATTN_IMPLS, default=None,
                    help="override the step's attention (cudnn: fused, on a GPU with --bf16)")
+    p.add_argument("--block-tokens", action="store_true",
+                   help="the privileged state as one token per block (and one for the flags), not one token")
     p.add_argument("--kl-weight", type=float, default=None)
     p.add_argument("--dropout", type=float, default=None)
     p.add_argument("--log-every", type=int, default=50)
@@ -95,6 +97,8 @@ def model_config(args, manifest) -> act.ACTConfig:
     for name in ("use_images", "backbone", "conv_impl", "attn_impl", "kl_weight", "dropout"):
         if getattr(args, name) is not None:
             over[name] = getattr(args, name)
+    if args.block_tokens:
+        over["state_block_features"] = env.BLOCK_FEATURES
     if "images" in keys:
         _, h, w2, _ = keys["images"]["shape"]  # (3, H, 2W, 3) per step
         over["image_hw"] = (h, w2 // 2)

@@ -49,6 +49,9 @@ class ACTConfig:
     use_images: bool = True
     use_state: bool = True
     state_dim: int = 8  # size of obs["state"]: 8 for task single, 26 for four (env.EnvConfig.state_dim)
+    # 0: the state is one token (ACT's). F > 0: one token per block (F numbers each, one shared projection,
+    # told apart by their learned positions) and one for the rest, so attention can pick a block.
+    state_block_features: int = 0
     image_hw: tuple = (48, 64)  # (H, W) of ONE eye; a stereo pair is (H, 2W)
     chunk: int = 25
     action_dim: int = 26
@@ -89,9 +92,19 @@ class ACTConfig:
         for name in ("matmul_dtype", "act_dtype"):
             if getattr(self, name) not in DTYPES:
                 raise ValueError(f"{name}={getattr(self, name)!r}; expected one of {DTYPES}")
+        f = self.state_block_features
+        if f < 0 or (f and self.state_dim <= f):
+            raise ValueError(f"state_block_features={f}: expected 0 (one state token) or a block size below "
+                             f"state_dim={self.state_dim}")
         chans = self.cnn_channels if self.backbone == "cnn" else (self.resnet_width,)
         if any(c % min(self.gn_groups, c) for c in chans):
             raise ValueError(f"channels {chans} are not divisible into gn_groups={self.gn_groups}")
+
+    @property
+    def state_tokens(self) -> int:
+        """Tokens per observation step for the state: 1, or one per block plus one for the rest."""
+        f = self.state_block_features
+        return 1 if not f else self.state_dim // f + int(self.state_dim % f > 0)
 
     @property
     def pair_hw(self) -> tuple:
@@ -165,7 +178,7 @@ def preset(name: str, **overrides) -> ACTConfig:
 
 def n_tokens(cfg) -> tuple:
     """(non-image tokens, image tokens) of the policy encoder's input sequence."""
-    base = 1 + cfg.n_obs * (1 + int(cfg.use_state))  # latent, poses, states
+    base = 1 + cfg.n_obs * (1 + cfg.use_state * cfg.state_tokens)  # latent, poses, states
     if not cfg.use_images:
         return base, 0
     h, w, _ = backbone.feature_shape(cfg)
@@ -184,7 +197,10 @@ def spec(cfg: ACTConfig) -> dict:
          "head": dense_spec(d, cfg.action_dim),
          "cvae": cvae_spec(cfg)}
     if cfg.use_state:
-        p["state_proj"] = dense_spec(cfg.state_dim, d)
+        f = cfg.state_block_features
+        p["state_proj"] = dense_spec(f or cfg.state_dim, d)
+        if f and cfg.state_dim % f:
+            p["state_rest_proj"] = dense_spec(cfg.state_dim % f, d)
     if cfg.use_images:
         p["backbone"] = backbone.spec(cfg)
         p["img_proj"] = dense_spec(backbone.feature_shape(cfg)[-1], d)
@@ -232,11 +248,24 @@ def image_tokens(p, cfg, images):
     return dense(p["img_proj"], f.reshape(-1, f.shape[-1]), cfg)
 
 
+def state_tokens(p, cfg, state):
+    """(n_obs, S) state -> (n_obs * state_tokens, d): one token per step, or per block and the rest."""
+    f = cfg.state_block_features
+    if not f:
+        return dense(p["state_proj"], state, cfg)  # (n_obs, d)
+    n = cfg.state_dim // f
+    blocks = dense(p["state_proj"], state[:, :n * f].reshape(-1, n, f), cfg)  # (n_obs, N, d)
+    if cfg.state_dim % f:
+        rest = dense(p["state_rest_proj"], state[:, n * f:], cfg)[:, None]  # (n_obs, 1, d)
+        blocks = jnp.concatenate([blocks, rest], axis=1)
+    return blocks.reshape(-1, blocks.shape[-1])
+
+
 def obs_tokens(p, cfg, obs, z):
     """The policy encoder's input: (T, d) tokens with positions added."""
     parts = [dense(p["latent_proj"], z, cfg)[None], dense(p["pose_proj"], obs["pose"], cfg)]
     if cfg.use_state:
-        parts.append(dense(p["state_proj"], obs["state"], cfg))  # (n_obs, d)
+        parts.append(state_tokens(p, cfg, obs["state"]))
     if cfg.use_images:
         parts.append(image_tokens(p, cfg, obs["images"]))
     return jnp.concatenate(parts) + p["pos"]

@@ -286,3 +286,28 @@ def test_backbone_gradients_under_jit(bb):
     g = jax.jit(jax.grad(lambda p: jnp.square(backbone.apply(p, x, cfg)).mean()))(p)
     leaves = jax.tree.leaves(g)
     assert all(np.isfinite(l).all() for l in leaves) and any(np.abs(l).max() > 0 for l in leaves)
+
+
+def test_block_tokens_project_each_block_and_the_rest():
+    """state_block_features: token b of step t is block b's features through the shared projection; the flags
+    get their own; the model reads every block; a block size that does not fit is refused."""
+    cfg = act.preset("tiny", use_images=False, state_dim=26, state_block_features=6)
+    assert cfg.state_tokens == 5 and act.n_tokens(cfg) == (1 + 2 * (1 + 5), 0)
+    p = act.init(jax.random.PRNGKey(0), cfg)
+    state = np.random.default_rng(0).normal(size=(2, 26)).astype(np.float32)
+    tok = np.asarray(act.state_tokens(p, cfg, jnp.asarray(state))).reshape(2, 5, -1)
+    w, b = np.asarray(p["state_proj"]["w"]), np.asarray(p["state_proj"]["b"])
+    wr, br = np.asarray(p["state_rest_proj"]["w"]), np.asarray(p["state_rest_proj"]["b"])
+    for t in range(2):
+        for blk in range(4):
+            np.testing.assert_allclose(tok[t, blk], state[t, 6 * blk:6 * blk + 6] @ w + b, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(tok[t, 4], state[t, 24:] @ wr + br, rtol=1e-5, atol=1e-5)
+    obs = {"pose": np.zeros((2, 26), np.float32), "state": state}
+    y = APPLY(p, cfg, obs)[0]
+    for i in (0, 18, 25):  # block 0's x, block 3's x, the lights flag
+        moved = APPLY(p, cfg, {**obs, "state": state + np.eye(26, dtype=np.float32)[i]})[0]
+        assert float(jnp.abs(moved - y).max()) > 1e-3, i
+    assert act.ACTConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "state_block_features"}) \
+        == dataclasses.replace(cfg, state_block_features=0)  # policies saved before the field load as one token
+    with pytest.raises(ValueError, match="state_block_features=8"):
+        act.preset("tiny", state_dim=8, state_block_features=8)

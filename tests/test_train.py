@@ -340,9 +340,9 @@ def test_heldout_l1_trained_beats_untrained(full_run, tmp_path):
     meta = {k: v for k, v in meta.items() if k not in checkpoint.OWN_KEYS}
     checkpoint.save(tmp_path / "untrained.npz", {"params": act.init(jax.random.PRNGKey(5), CFG)}, meta)
 
-    def run(p):
+    def run(p, *extra):
         res = subprocess.run([sys.executable, "tools/heldout_l1.py", "--policy", str(p), "--data", str(ds_dir),
-                              "--batches", "2", "--batch", "16", "--out", str(tmp_path / "l1.json")], cwd=ROOT,
+                              "--batches", "2", "--batch", "16", "--out", str(tmp_path / "l1.json"), *extra], cwd=ROOT,
                              capture_output=True, text=True, timeout=900, env={**os.environ, "PYTHONPATH": str(ROOT)})
         assert res.returncode == 0, res.stderr[-2000:]
         return json.loads((tmp_path / "l1.json").read_text())
@@ -351,6 +351,9 @@ def test_heldout_l1_trained_beats_untrained(full_run, tmp_path):
     assert trained["examples"] == 32
     assert trained["l1_normalised"] < 0.7 * untrained["l1_normalised"]
     assert trained["chunk"]["position_mm"] < untrained["chunk"]["position_mm"]
+    early = run(tmp_path / "trained.npz", "--first-seconds", "1.0")  # 20 Hz: steps 0, 2, ..., 18 of each episode
+    assert early["examples"] == 6 * 10 and early["first_seconds"] == 1.0
+    assert early["l1_normalised"] < 0.7 * untrained["l1_normalised"]
 
 
 @pytest.mark.slow

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, cli, data, io, policy
+from ptejax import act, cli, data, env, io, policy
 
 # Layout of the 26 action numbers, per arm: p (3), i (3), j (3), k (3), grip (1).
 GROUPS = {"position_mm": [0, 1, 2, 13, 14, 15], "rotation": list(range(3, 12)) + list(range(16, 25)),
@@ -31,8 +31,25 @@ def batch_errors(params, cfg, norm, batch):
     return jnp.abs(pred - batch["action"]), jnp.abs(world(pred) - world(batch["action"]))
 
 
-def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int) -> dict:
-    """Held-out errors of the policy at `path` on `batches` random batches of the dataset at `data_dir`."""
+def early_batch(ds, norm, cfg, t_max: int, stride: int) -> dict:
+    """Every episode's steps 0, stride, ... < t_max as one batch (the approach to the first grasp)."""
+    ts = np.arange(0, t_max, stride)
+    ep = np.repeat(np.arange(len(ds.lengths)), len(ts))  # (B,)
+    t = np.minimum(np.tile(ts, len(ds.lengths)), ds.lengths[ep] - 1)
+    start, length = ds.starts[ep], ds.lengths[ep]
+    obs_idx = start[:, None] + np.maximum(t[:, None] - np.arange(cfg.n_obs - 1, -1, -1), 0)  # (B, n_obs)
+    offs = t[:, None] + np.arange(cfg.chunk)  # (B, k)
+    act_idx = start[:, None] + np.minimum(offs, length[:, None] - 1)
+    obs = {k: data.normalize(norm, k, jnp.asarray(ds.arrays[k][obs_idx])) for k in ("pose", "state") if k in ds.arrays}
+    if "images" in ds.arrays:
+        obs["images"] = jnp.asarray(ds.arrays["images"][obs_idx])
+    return {"obs": obs, "action": data.normalize(norm, "action", jnp.asarray(ds.arrays["action"][act_idx])),
+            "is_pad": jnp.asarray(offs >= length[:, None])}
+
+
+def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int, first_seconds=None) -> dict:
+    """Held-out errors of the policy at `path` on `batches` random batches of the dataset at `data_dir`
+    (or, with first_seconds, on every episode's first seconds, every 0.1 s)."""
     params, cfg, norm = policy.load(path)
     keys = ["pose", "action"] + (["images"] if cfg.use_images else []) + (["state"] if cfg.use_state else [])
     ds = data.load(data_dir, keys)
@@ -41,11 +58,16 @@ def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int)
     step = jax.jit(lambda k: (lambda b: (*batch_errors(params, cfg, norm, b), b["is_pad"]))(
         data.sample(k, dev, batch_size, cfg.chunk, cfg.n_obs)))
     norm_err, world_err, valid = [], [], []
-    for i in range(batches):
+    if first_seconds is not None:
+        hz = round(ds.manifest["config"].get("ctrl_hz", env.EnvConfig().ctrl_hz))
+        b = early_batch(ds, norm, cfg, int(round(first_seconds * hz)), max(1, hz // 10))
+        n, w = jax.jit(lambda b: batch_errors(params, cfg, norm, b))(b)
+        norm_err, world_err, valid = [np.asarray(n)], [np.asarray(w)], [~np.asarray(b["is_pad"])]
+    for i in range(0 if first_seconds is not None else batches):
         n, w, pad = step(jax.random.fold_in(jax.random.PRNGKey(seed), i))
         norm_err.append(np.asarray(n)), world_err.append(np.asarray(w)), valid.append(~np.asarray(pad))
     n, w, v = np.concatenate(norm_err), np.concatenate(world_err), np.concatenate(valid)  # (N, k, 26), (N, k)
-    out = {"policy": path, "data": data_dir, "examples": int(len(v)), "episodes": int(len(ds.lengths)),
+    out = {"policy": path, "data": data_dir, "first_seconds": first_seconds, "examples": int(len(v)), "episodes": int(len(ds.lengths)),
            "l1_normalised": float(n[v].mean()), "first_step": {}, "chunk": {}}
     for name, idx in GROUPS.items():
         scale = 1000.0 if name.endswith("_mm") else 1.0
@@ -62,9 +84,13 @@ def main(argv=None) -> dict:
     p.add_argument("--batches", type=int, default=8)
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--first-seconds", type=float, default=None,
+                   help="only every episode's first S seconds (the approach to the first grasp), every 0.1 s")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
-    res = evaluate(args.policy, args.data, args.batches, args.batch, args.seed)
+    if args.first_seconds is not None and not args.first_seconds > 0:
+        p.error(f"--first-seconds {args.first_seconds}: expected a positive number of seconds")
+    res = evaluate(args.policy, args.data, args.batches, args.batch, args.seed, args.first_seconds)
     print(json.dumps(res, indent=1))
     if args.out:
         io.write_json(args.out, res)

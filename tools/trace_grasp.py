@@ -26,6 +26,7 @@ def main():
     p.add_argument("--episodes", type=int, default=4)
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--task", default="single", choices=["single", "four"], help="four: the trace follows block 0, the first sorted")
     p.add_argument("--out", default="runs/trace_grasp")
     args = p.parse_args()
     params, act_cfg, norm = policy.load(args.policy)
@@ -34,7 +35,7 @@ def main():
     bad = [f for f in args.f if not 0 <= f < act_cfg.chunk]
     if bad:
         p.error(f"--f {bad}: allowed [0, {act_cfg.chunk}) (the policy's chunk)")
-    sys = env.make(env.EnvConfig(task="single"))
+    sys = env.make(env.EnvConfig(task=args.task))
     lanes = [(v, f, e) for v in args.variants for f in args.f for e in range(args.episodes)]
     fs = np.array([[f, 0 if v == "grip_now" else f] for v, f, _ in lanes])
     keys = sweep.episode_keys(args.seed, np.array([e for *_, e in lanes]))
