@@ -1,33 +1,50 @@
 #!/usr/bin/env bash
 # Device job (one GPU call, < 10 min): the four-block state-only policy for fast studies. Demonstrations
-# as one program, a small state-only ACT trained for TRAIN_S s (the wall budget includes nothing else),
-# its float16 export, then four_block.py (f = 0, 19 and a sweep; the demonstrator beside) and, as time
-# allows, compare_speedups.py on four blocks. Every stage is deadline-bounded and packed as it goes.
+# as one program, then one small state-only ACT per variant trained side by side for TRAIN_S s each, their
+# float16 exports, the open-loop start check (tools/heldout_l1.py on held-out demos) and four_block.py
+# (f = 0, 19 and a sweep), and, as time allows, compare_speedups.py with the first variant. Every stage is
+# deadline-bounded and packed as it goes.
 #   bash jobs/four_state.sh
-#   DEMOS=4 DEMO_S=40 STEPS=4 BATCH=8 NPC=2 TRAIN_S=200 EPISODES=2 F="0" SWEEP="" CMP_EPISODES=2 \
+#   VARIANTS="one blocks:--block-tokens" bash jobs/four_state.sh      (one state token against one per block)
+#   DEMOS=4 DEMO_S=40 STEPS=4 BATCH=8 NPC=2 TRAIN_S=200 EPISODES=2 F="0" SWEEP="" CMP_EPISODES=2 HELD=2 \
 #     CMP_METHODS="pte:f=0" EVAL_S=2 DEADLINE=1500 OUT=/tmp/fs R=/tmp/fs/r bash jobs/four_state.sh   (CPU check)
-# Back in $OUT: log.txt, results.tgz (loss.csv, config.json, the evaluations' tables), four_state.npz.
+# Back in $OUT: log.txt, results.tgz (per variant: loss.csv, config.json, start.json, the evaluations' tables),
+# four_state_<variant>.npz.
 set -u
 OUT=${OUT:-runs/four_state_out}; R=${R:-runs/four_state}
 DEMOS=${DEMOS:-1000}; DSEED=${DSEED:-0}; DEMO_S=${DEMO_S:-50}; TRAIN_S=${TRAIN_S:-240}; STEPS=${STEPS:-30000}
-BATCH=${BATCH:-256}; LR=${LR:-5e-4}; NPC=${NPC:-10}; EPISODES=${EPISODES:-100}; EVAL_S=${EVAL_S:-60}
-F=${F:-0 19}; SWEEP=${SWEEP-13 16 22}; CMP_EPISODES=${CMP_EPISODES:-100}
+BATCH=${BATCH:-256}; LR=${LR:-5e-4}; NPC=${NPC:-10}; EPISODES=${EPISODES:-100}; EVAL_S=${EVAL_S:-60}; HELD=${HELD:-32}
+F=${F:-0 19}; SWEEP=${SWEEP-13 16 22}; CMP_EPISODES=${CMP_EPISODES:-100}; VARIANTS=${VARIANTS:-one}
 CMP_METHODS=${CMP_METHODS:-pte:f=0 pte:f=10 pte:f=19 grip_now:f=19 adaptive:caps=grip,fmax=20 adaptive:caps=grip,fmax=24,fmin=3 chunked:n=25 naive:r=2}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 source jobs/lib.sh
-ship() { [ -f $R/act/ckpt/ckpt.npz ] && python -c \
-  "from ptejax import policy; policy.export('$R/act/ckpt', '$OUT/four_state.npz', half=True)" && log "exported"; }
+name() { echo ${1%%:*}; }
+flags() { [[ $1 == *:* ]] && echo ${1#*:} | tr , ' '; true; }
+ship() { [ -f $R/$1/ckpt/ckpt.npz ] && python -c \
+  "from ptejax import policy; policy.export('$R/$1/ckpt', '$OUT/four_state_$1.npz', half=True)" && log "exported $1"; }
 
 run 240 python experiments/collect_demos.py --task four --episodes $DEMOS --batch $DEMOS --state-only \
     --seed $DSEED --seconds $DEMO_S --out $R/demos
 [ -f $R/demos/manifest.json ] || { log "no demonstrations: stop"; exit 1; }
-run $(( TRAIN_S + 60 )) python experiments/train_act.py --data $R/demos --out $R/act --preset small --state-only \
-    --steps $STEPS --batch $BATCH --lr $LR --steps-per-call $NPC --log-every 100 --ckpt-every 1000 \
-    --max-seconds $TRAIN_S --no-progress
-ship
-[ -f $OUT/four_state.npz ] || { log "no policy: stop"; exit 1; }
-run 300 python experiments/four_block.py --policy $OUT/four_state.npz --f $F ${SWEEP:+--sweep $SWEEP} \
-    --episodes $EPISODES --seconds $EVAL_S --video-f --full --out $R/four_block
-run 300 python experiments/compare_speedups.py --policy $OUT/four_state.npz --task four --methods $CMP_METHODS \
-    --episodes $CMP_EPISODES --seconds $EVAL_S --out $R/compare
+for v in $VARIANTS; do  # side by side on the one GPU: the small models leave it mostly idle
+  run $(( TRAIN_S + 60 )) python experiments/train_act.py --data $R/demos --out $R/$(name $v) --preset small \
+      --state-only $(flags $v) --steps $STEPS --batch $BATCH --lr $LR --steps-per-call $NPC --log-every 100 \
+      --ckpt-every 1000 --max-seconds $TRAIN_S --no-progress &
+done
+wait
+for v in $VARIANTS; do ship $(name $v); done
+ls $OUT/four_state_*.npz >/dev/null 2>&1 || { log "no policy: stop"; exit 1; }
+run 120 python experiments/collect_demos.py --task four --episodes $HELD --batch $HELD --state-only \
+    --seed $(( DSEED + 12345 )) --seconds $DEMO_S --out $R/held
+for v in $VARIANTS; do
+  n=$(name $v)
+  [ -f $R/held/manifest.json ] && run 60 python tools/heldout_l1.py --policy $OUT/four_state_$n.npz --data $R/held \
+      --first-seconds 2.5 --out $R/$n/start.json
+  run 300 python experiments/four_block.py --policy $OUT/four_state_$n.npz --f $F ${SWEEP:+--sweep $SWEEP} \
+      --episodes $EPISODES --seconds $EVAL_S --video-f --full --out $R/$n/four_block &
+done
+wait
+first=$(name ${VARIANTS%% *})
+run 300 python experiments/compare_speedups.py --policy $OUT/four_state_$first.npz --task four --methods $CMP_METHODS \
+    --episodes $CMP_EPISODES --seconds $EVAL_S --out $R/$first/compare
 log done

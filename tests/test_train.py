@@ -353,7 +353,9 @@ def test_heldout_l1_trained_beats_untrained(full_run, tmp_path):
     assert trained["chunk"]["position_mm"] < untrained["chunk"]["position_mm"]
     early = run(tmp_path / "trained.npz", "--first-seconds", "1.0")  # 20 Hz: steps 0, 2, ..., 18 of each episode
     assert early["examples"] == 6 * 10 and early["first_seconds"] == 1.0
-    assert early["l1_normalised"] < 0.7 * untrained["l1_normalised"]
+    early_untrained = run(tmp_path / "untrained.npz", "--first-seconds", "1.0")
+    assert early["l1_normalised"] < 0.7 * early_untrained["l1_normalised"]
+    assert early["start_chunk_end_mm"]["median"] < early_untrained["start_chunk_end_mm"]["median"]
 
 
 @pytest.mark.slow

@@ -3,6 +3,10 @@
     python experiments/collect_demos.py --task single --episodes 8 --batch 8 --seed 12345 --out runs/heldout
     python tools/heldout_l1.py --policy runs/act_base/ckpt --data runs/heldout --out runs/heldout_l1.json
 
+With --first-seconds S: every episode's first S s instead (the approach to the first grasp), and
+`start_chunk_end_mm`, how far from the demonstration the chunk predicted at t = 0 ends (the worse arm's
+hand; median, p90, share within 30 mm): whether the policy picks the right block and arm at the start.
+
 Inference mode (z = 0, no dropout), observations normalised with the POLICY's statistics. Reports
 the masked L1 in normalised units (comparable to the training loss's `l1`) and, in world units,
 the mean absolute error of the chunk's hand positions (mm), rotation columns and grip, overall and
@@ -73,6 +77,11 @@ def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int,
         scale = 1000.0 if name.endswith("_mm") else 1.0
         out["chunk"][name] = float(w[v][:, idx].mean() * scale)
         out["first_step"][name] = float(w[:, 0][:, idx].mean() * scale)
+    if first_seconds is not None:  # the episode's first decision: where the chunk predicted at t = 0 ends
+        start = w[::len(w) // len(ds.lengths), -1]  # (E, 26): each episode's t = 0 example, last chunk step
+        err = np.sqrt(np.maximum((start[:, 0:3] ** 2).sum(1), (start[:, 13:16] ** 2).sum(1))) * 1000.0  # worse arm
+        out["start_chunk_end_mm"] = {"median": float(np.median(err)), "p90": float(np.percentile(err, 90)),
+                                     "within_30mm": float((err < 30).mean())}
     return out
 
 
