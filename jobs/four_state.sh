@@ -17,6 +17,8 @@ BATCH=${BATCH:-256}; LR=${LR:-5e-4}; NPC=${NPC:-10}; EPISODES=${EPISODES:-100}; 
 F=${F:-0 19}; SWEEP=${SWEEP-13 16 22}; CMP_EPISODES=${CMP_EPISODES:-100}; VARIANTS=${VARIANTS:-one}
 CMP_METHODS=${CMP_METHODS:-pte:f=0 pte:f=10 pte:f=19 grip_now:f=19 adaptive:caps=grip,fmax=20 adaptive:caps=grip,fmax=24,fmin=3 chunked:n=25 naive:r=2}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
+# Processes side by side on one GPU: each would take 75 % of its memory at start and the second fail (OOM).
+export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.3}
 source jobs/lib.sh
 name() { echo ${1%%:*}; }
 flags() { [[ $1 == *:* ]] && echo ${1#*:} | tr , ' '; true; }

@@ -14,6 +14,7 @@ import textwrap
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -567,3 +568,24 @@ def test_train_time_subtracts_only_the_evaluations_before(tmp_path):
     lt, et = runlog.train_time(rows, evals)
     np.testing.assert_allclose(lt, [10, 20, 30])
     np.testing.assert_allclose(et, [10, 20])
+
+
+@pytest.mark.slow  # one four-block env compile (~30 s)
+def test_shipped_four_block_policy_heads_for_the_first_block():
+    """assets/policy_four_state: per-block state tokens; from a fresh four-block reset the chunk it predicts
+    ends with a hand over block 0 (the block the demonstrator takes first), the start it used to miss."""
+    from ptejax import env, rollout
+    params, cfg, norm = policy.load(ROOT / "assets" / "policy_four_state")
+    assert cfg.state_dim == 26 and cfg.state_block_features == 6 and not cfg.use_images
+    sys_ = env.make(env.EnvConfig(task="four"))
+    keys = jax.random.split(jax.random.PRNGKey(7), 8)
+
+    def start(key, cond):
+        obs = rollout.policy_obs(env.reset(sys_, key, cond).obs, cfg)
+        chunk = act.infer(params, cfg, norm, jax.tree.map(lambda x: jnp.stack([x, x]), obs))  # (k, 26)
+        return chunk[-1], obs["state"][:3]
+
+    end, block0 = jax.jit(jax.vmap(start))(keys, jnp.arange(8) % 4)
+    hands = np.stack([np.asarray(end)[:, 0:2], np.asarray(end)[:, 13:15]], 1)  # (8, 2 arms, xy)
+    dist = np.linalg.norm(hands - np.asarray(block0)[:, None, :2], axis=2).min(1)  # the nearer hand
+    assert (dist < 0.03).sum() >= 7, dist  # the one-token model of the same call: 2 of 8 beyond 7 cm
