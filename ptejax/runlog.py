@@ -101,11 +101,21 @@ def first_non_finite(rows):
 
 
 def train_time(rows, evals) -> tuple:
-    """(loss rows' s, eval rows' s) of training alone: elapsed_s less the evaluations run before (one leg)."""
+    """(loss rows' s, eval rows' s) of training alone: elapsed_s less the evaluations run before, legs summed.
+
+    elapsed_s restarts with each --resume leg (a row whose elapsed_s falls starts a new one); each leg is
+    offset by the legs before it, their length the last time either log reached."""
     ev_step = np.array([e["step"] for e in evals], float)
     ev_s = np.array([e.get("eval_s", 0.0) for e in evals], float)
-    loss_t = [r["elapsed_s"] - ev_s[ev_step < r["step"]].sum() for r in rows]  # flushed before that step's eval
-    eval_t = [e["elapsed_s"] - ev_s[ev_step <= e["step"]].sum() for e in evals]
+    el = np.array([r["elapsed_s"] for r in rows], float)
+    leg = np.concatenate([[0], np.cumsum(np.diff(el) < 0)]).astype(int) if len(rows) else np.zeros(0, int)
+    steps = np.array([r["step"] for r in rows], float)
+    ev_leg = leg[np.maximum(np.searchsorted(steps, ev_step, side="right") - 1, 0)] if len(rows) else ev_step.astype(int)
+    ends = [max([el[leg == i].max()] + [e["elapsed_s"] for e, j in zip(evals, ev_leg) if j == i])
+            for i in range(leg.max() + 1 if len(rows) else 0)]
+    offset = np.concatenate([[0.0], np.cumsum(ends)])
+    loss_t = [offset[g] + r["elapsed_s"] - ev_s[ev_step < r["step"]].sum() for r, g in zip(rows, leg)]
+    eval_t = [offset[g] + e["elapsed_s"] - ev_s[ev_step <= e["step"]].sum() for e, g in zip(evals, ev_leg)]
     return np.array(loss_t), np.array(eval_t)
 
 

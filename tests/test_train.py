@@ -570,6 +570,16 @@ def test_train_time_subtracts_only_the_evaluations_before(tmp_path):
     np.testing.assert_allclose(et, [10, 20])
 
 
+def test_train_time_sums_resumed_legs():
+    # leg 1: steps 100-200, 25 s with an 5 s evaluation at 200; leg 2 (--resume): elapsed_s restarts
+    rows = [{"step": 100, "elapsed_s": 10.0}, {"step": 200, "elapsed_s": 20.0},
+            {"step": 300, "elapsed_s": 12.0}, {"step": 400, "elapsed_s": 22.0}]
+    evals = [{"step": 200, "elapsed_s": 25.0, "eval_s": 5.0}, {"step": 400, "elapsed_s": 26.0, "eval_s": 4.0}]
+    lt, et = runlog.train_time(rows, evals)
+    np.testing.assert_allclose(lt, [10, 20, 32, 42])  # leg 2 starts after leg 1's 25 s less its 5 s evaluation
+    np.testing.assert_allclose(et, [20, 42])
+
+
 @pytest.mark.slow  # one four-block env compile (~30 s)
 def test_shipped_four_block_policy_heads_for_the_first_block():
     """assets/policy_four_state: per-block state tokens; from a fresh four-block reset the chunk it predicts
