@@ -38,9 +38,13 @@ def attention(p, x_q, x_kv, cfg, kv_mask=None):
     q, k, v = project(p, x_q, x_kv, cfg)
     q, k, v = (y.reshape(y.shape[0], h, -1) for y in (q, k, v))  # (T, H, Dh)
     if cfg.attn_impl != "einsum" and kv_mask is None:  # fused: the (H, Tq, Tk) scores never reach memory
-        out = jax.nn.dot_product_attention(q.astype(cfg.mdt), k.astype(cfg.mdt), v.astype(cfg.mdt),
-                                           implementation=cfg.attn_impl).astype(cfg.adt)
-        return dense(p["o"], out.reshape(x_q.shape[0], -1), cfg)
+        # cuDNN's kernel refuses odd lengths (the encoder's 149 tokens): pad to a multiple of 8, and the
+        # padded keys are masked by their count (key_value_seq_lengths), so the result is unchanged
+        tq, tk = q.shape[0], k.shape[0]
+        pad = lambda y: jnp.pad(y, ((0, -y.shape[0] % 8), (0, 0), (0, 0)))[None].astype(cfg.mdt)  # (1, T8, H, Dh)
+        out = jax.nn.dot_product_attention(pad(q), pad(k), pad(v), key_value_seq_lengths=jnp.array([tk]),
+                                           implementation=cfg.attn_impl)[0, :tq].astype(cfg.adt)
+        return dense(p["o"], out.reshape(tq, -1), cfg)
     scores = jnp.einsum("qhd,khd->hqk", q.astype(cfg.mdt), k.astype(cfg.mdt),
                         preferred_element_type=cfg.adt).astype(jnp.float32) / math.sqrt(q.shape[-1])
     if kv_mask is not None:
