@@ -73,6 +73,9 @@ def parse(argv=None):
                    help="override the step's attention (cudnn: fused, on a GPU with --bf16)")
     p.add_argument("--block-tokens", action="store_true",
                    help="the privileged state as one token per block (and one for the flags), not one token")
+    p.add_argument("--aux-state", dest="aux_state_weight", type=float, default=None, metavar="W",
+                   help="auxiliary loss (weight W): predict the privileged state at t from the encoder output "
+                        "(for --no-state image policies: the features must see the blocks)")
     p.add_argument("--kl-weight", type=float, default=None)
     p.add_argument("--dropout", type=float, default=None)
     p.add_argument("--log-every", type=int, default=50)
@@ -94,7 +97,7 @@ def model_config(args, manifest) -> act.ACTConfig:
     """The preset, with the step's runtime fields, overrides from the flags and shapes from the dataset."""
     keys = manifest["keys"]
     over = {**act.runtime(args.step, args.bf16), "state_dim": keys["state"]["shape"][0], "use_state": not args.no_state}
-    for name in ("use_images", "backbone", "conv_impl", "attn_impl", "kl_weight", "dropout"):
+    for name in ("use_images", "backbone", "conv_impl", "attn_impl", "kl_weight", "dropout", "aux_state_weight"):
         if getattr(args, name) is not None:
             over[name] = getattr(args, name)
     if args.block_tokens:

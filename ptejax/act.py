@@ -52,6 +52,10 @@ class ACTConfig:
     # 0: the state is one token (ACT's). F > 0: one token per block (F numbers each, one shared projection,
     # told apart by their learned positions) and one for the rest, so attention can pick a block.
     state_block_features: int = 0
+    # > 0: an auxiliary loss (this weight) for predicting the privileged state at t from the policy
+    # encoder's output (the latent token's). Training only; for policies that do not read the state, it
+    # makes the image features carry where the blocks are. The head is not used at inference.
+    aux_state_weight: float = 0.0
     image_hw: tuple = (48, 64)  # (H, W) of ONE eye; a stereo pair is (H, 2W)
     chunk: int = 25
     action_dim: int = 26
@@ -92,6 +96,8 @@ class ACTConfig:
         for name in ("matmul_dtype", "act_dtype"):
             if getattr(self, name) not in DTYPES:
                 raise ValueError(f"{name}={getattr(self, name)!r}; expected one of {DTYPES}")
+        if not self.aux_state_weight >= 0:
+            raise ValueError(f"aux_state_weight={self.aux_state_weight}: expected a finite number >= 0")
         f = self.state_block_features
         if f < 0 or (f and self.state_dim <= f):
             raise ValueError(f"state_block_features={f}: expected 0 (one state token) or a block size below "
@@ -204,6 +210,8 @@ def spec(cfg: ACTConfig) -> dict:
     if cfg.use_images:
         p["backbone"] = backbone.spec(cfg)
         p["img_proj"] = dense_spec(backbone.feature_shape(cfg)[-1], d)
+    if cfg.aux_state_weight:
+        p["aux_state_head"] = dense_spec(d, cfg.state_dim)
     return p
 
 
@@ -271,6 +279,24 @@ def obs_tokens(p, cfg, obs, z):
     return jnp.concatenate(parts) + p["pos"]
 
 
+def forward(params, cfg: ACTConfig, obs, actions=None, mask=None, *, key=None, train=False, z=None) -> dict:
+    """apply's computation with its intermediates: {"pred", "mu", "logvar", "memory" (T, d)}."""
+    if train and key is None:
+        raise ValueError("act.apply(train=True) needs a PRNG key (dropout and the latent sample)")
+    k_cvae, k_z, k_enc, k_dec = split(key, 4)
+    zeros = jnp.zeros(cfg.latent)
+    if actions is None:
+        mu, logvar, z = zeros, zeros, zeros if z is None else z
+    else:
+        is_pad = jnp.zeros(cfg.chunk, bool) if mask is None else mask
+        mu, logvar = cvae_encode(params["cvae"], cfg, obs["pose"][-1], actions, is_pad, k_cvae, train)
+        z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(k_z, mu.shape) if train else mu
+    memory = encoder(params["encoder"], obs_tokens(params, cfg, obs, z), cfg, k_enc, train)
+    x = decoder(params["decoder"], params["queries"], memory, cfg, k_dec, train)  # (k, d)
+    pred = dense(params["head"], x, cfg, jnp.float32)  # float32 out: no bf16 rounding floor on the L1
+    return {"pred": pred, "mu": mu, "logvar": logvar, "memory": memory}
+
+
 def apply(params, cfg: ACTConfig, obs, actions=None, mask=None, *, key=None, train=False, z=None):
     """Predict a normalised action chunk for ONE example.
 
@@ -285,19 +311,13 @@ def apply(params, cfg: ACTConfig, obs, actions=None, mask=None, *, key=None, tra
     Returns:
       (pred (k, 26), mu (latent,), logvar (latent,)); mu = logvar = 0 when actions is None.
     """
-    if train and key is None:
-        raise ValueError("act.apply(train=True) needs a PRNG key (dropout and the latent sample)")
-    k_cvae, k_z, k_enc, k_dec = split(key, 4)
-    zeros = jnp.zeros(cfg.latent)
-    if actions is None:
-        mu, logvar, z = zeros, zeros, zeros if z is None else z
-    else:
-        is_pad = jnp.zeros(cfg.chunk, bool) if mask is None else mask
-        mu, logvar = cvae_encode(params["cvae"], cfg, obs["pose"][-1], actions, is_pad, k_cvae, train)
-        z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(k_z, mu.shape) if train else mu
-    memory = encoder(params["encoder"], obs_tokens(params, cfg, obs, z), cfg, k_enc, train)
-    x = decoder(params["decoder"], params["queries"], memory, cfg, k_dec, train)  # (k, d)
-    return dense(params["head"], x, cfg, jnp.float32), mu, logvar  # float32 out: no bf16 rounding floor on the L1
+    out = forward(params, cfg, obs, actions, mask, key=key, train=train, z=z)
+    return out["pred"], out["mu"], out["logvar"]
+
+
+def aux_state(params, cfg: ACTConfig, memory):
+    """The auxiliary head's normalised state at t, (S,), from the encoder output (T, d) (aux_state_weight > 0)."""
+    return dense(params["aux_state_head"], memory[0], cfg, jnp.float32)
 
 
 def infer(params, cfg: ACTConfig, norm, obs_raw, z=None):

@@ -86,11 +86,18 @@ def config_diff(stored: dict, current: dict, section: str, skip=()) -> list:
 WARM_FREE = act.RUNTIME_FIELDS + ("dropout", "kl_weight")
 
 
-def warm_start(path, cfg) -> tuple:
-    """(params, norm) of a saved policy whose parameters fit `cfg`, for a warm start."""
+def warm_start(path, cfg, key=None) -> tuple:
+    """(params, norm) of a saved policy whose parameters fit `cfg`, for a warm start.
+
+    The auxiliary state head (act.ACTConfig.aux_state_weight) may be added (freshly initialised from
+    `key`) or dropped: it is training-only."""
     params, pcfg, norm = load(path)
     unused = ("state_dim",) if not (pcfg.use_state or cfg.use_state) else ()  # no state input: no shape
-    diff = config_diff(pcfg.to_dict(), cfg.to_dict(), "model", WARM_FREE + unused)
+    diff = config_diff(pcfg.to_dict(), cfg.to_dict(), "model", WARM_FREE + unused + ("aux_state_weight",))
     if diff:
         raise checkpoint.CheckpointError(f"{path}: cannot warm-start from it: " + "; ".join(diff))
+    params = {k: v for k, v in params.items() if k != "aux_state_head"}
+    if cfg.aux_state_weight:
+        fresh = act.init(jax.random.PRNGKey(0) if key is None else key, cfg)
+        params["aux_state_head"] = fresh["aux_state_head"]
     return params, norm

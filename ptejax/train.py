@@ -72,23 +72,33 @@ class NonFiniteError(RuntimeError):
 
 
 def example_loss(params, cfg, obs, action, is_pad, key, train):
-    """(sum of masked |error|, count of valid entries, KL) for ONE example."""
-    pred, mu, logvar = act.apply(params, cfg, obs, action, is_pad, key=key, train=train)
+    """(sum of masked |error|, count of valid entries, KL, auxiliary state L1) for ONE example."""
+    out = act.forward(params, cfg, obs, action, is_pad, key=key, train=train)
+    pred, mu, logvar = out["pred"], out["mu"], out["logvar"]
     valid = (~is_pad)[:, None].astype(jnp.float32)  # (k, 1)
     l1 = jnp.sum(jnp.abs(pred - action) * valid)
     kl = -0.5 * jnp.sum(1.0 + logvar - jnp.square(mu) - jnp.exp(logvar))
-    return l1, valid.sum() * cfg.action_dim, kl
+    aux = jnp.zeros(())
+    if cfg.aux_state_weight:  # the state at t (normalised), whether or not the model reads it
+        aux = jnp.mean(jnp.abs(act.aux_state(params, cfg, out["memory"]) - obs["state"][-1]))
+    return l1, valid.sum() * cfg.action_dim, kl, aux
 
 
 def loss_fn(params, cfg, batch, key, train=True):
-    """Masked L1 over the batch's valid actions + kl_weight * mean KL. Returns (loss, metrics)."""
+    """Masked L1 over the batch's valid actions + kl_weight * mean KL (+ aux_state_weight * the auxiliary
+    state L1). Returns (loss, metrics)."""
     keys = jax.random.split(key, batch["action"].shape[0])  # one key per example
     f = lambda o, a, m, k: example_loss(params, cfg, o, a, m, k, train)
-    l1_sum, count, kl = jax.vmap(f)(batch["obs"], batch["action"], batch["is_pad"], keys)
+    l1_sum, count, kl, aux = jax.vmap(f)(batch["obs"], batch["action"], batch["is_pad"], keys)
     l1 = l1_sum.sum() / jnp.maximum(count.sum(), 1.0)
     kl = kl.mean()
     loss = l1 + cfg.kl_weight * kl
-    return loss, {"loss": loss, "l1": l1, "kl": kl}
+    metrics = {"loss": loss, "l1": l1, "kl": kl}
+    if cfg.aux_state_weight:
+        metrics["aux"] = aux.mean()
+        loss = loss + cfg.aux_state_weight * metrics["aux"]
+        metrics["loss"] = loss
+    return loss, metrics
 
 
 def make_mesh(devices=None) -> Mesh:
@@ -266,7 +276,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     k_init, k_train = jax.random.split(jax.random.PRNGKey(tcfg.seed))
     warm = None
     if init_from is not None:
-        warm, norm = policy.warm_start(init_from, cfg)
+        warm, norm = policy.warm_start(init_from, cfg, jax.random.fold_in(k_init, 1))
         if not cfg.use_state:  # the state is not an input: keep this data's stats (another task's size)
             norm = {**norm, "state": ds.norm["state"]}
         ds = dataclasses.replace(ds, norm=norm)
@@ -277,7 +287,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     meta = run_meta(cfg, ocfg, tcfg, ds)
     io.write_json(out / "config.json", meta)
     dev_ds = data.to_device(ds, replicated(mesh))
-    loss_log = runlog.StepLog(out / "loss.csv", start, runlog.LOG_FIELDS)
+    loss_log = runlog.StepLog(out / "loss.csv", start, runlog.LOG_FIELDS + ("aux",) * bool(cfg.aux_state_weight))
     eval_log = runlog.StepLog(out / "eval.csv", start)
     best = Best(out, start, eval_log.rows)
     statics = dict(cfg=cfg, ocfg=ocfg, batch_size=tcfg.batch, mesh=mesh, aug_shift=tcfg.aug_shift)

@@ -352,6 +352,18 @@ def test_heldout_l1_trained_beats_untrained(full_run, tmp_path):
     assert trained["examples"] == 32
     assert trained["l1_normalised"] < 0.7 * untrained["l1_normalised"]
     assert trained["chunk"]["position_mm"] < untrained["chunk"]["position_mm"]
+    # the auxiliary head's block-position error: a zero head reads every block at the policy's mean state
+    seeing = dataclasses.replace(CFG, aux_state_weight=1.0)
+    zero = {**policy.load(tmp_path / "trained.npz")[0], "aux_state_head": {"w": np.zeros((CFG.d_model, CFG.state_dim), np.float32),
+                                                                            "b": np.zeros(CFG.state_dim, np.float32)}}
+    norm = policy.load(tmp_path / "trained.npz")[2]
+    checkpoint.save(tmp_path / "zero_head.npz", {"params": zero},
+                    {**meta, "config": {**meta["config"], "model": seeing.to_dict()}})
+    aux = run(tmp_path / "zero_head.npz", "--batches", "8", "--batch", "64")["aux_block_position_mm"]
+    held = data.load(ds_dir)
+    mean = np.asarray(norm["state"]["mean"])[:3]
+    ref = 1000 * np.linalg.norm(held.arrays["state"][:, :3] - mean, axis=1).mean()  # every step, each equally likely
+    assert aux["examples"] == 512 and abs(aux["mean"] - ref) < 0.1 * ref, (aux, ref)
     early = run(tmp_path / "trained.npz", "--first-seconds", "1.0")  # 20 Hz: steps 0, 2, ..., 18 of each episode
     assert early["examples"] == 6 * 10 and early["first_seconds"] == 1.0
     early_untrained = run(tmp_path / "untrained.npz", "--first-seconds", "1.0")
@@ -386,9 +398,13 @@ def test_warm_start_continues_from_a_policy(full_run, dataset, tmp_path):
     policy.warm_start(tmp_path / "blind.npz", dataclasses.replace(blind, state_dim=21))
     eps, lengths, seeds = data.synthetic(4, t_max=40, state_dim=11, image_hw=(16, 16), seed=7)  # another task's state
     other = data.from_episodes(eps, lengths, seeds)
-    moved = fit(other, tmp_path / "moved", cfg=dataclasses.replace(blind, state_dim=11),
-                init_from=tmp_path / "blind.npz", stop_at=2)
-    assert int(moved.opt.step) == 2 and np.isfinite(runlog.read_rows(tmp_path / "moved" / "loss.csv")[-1]["loss"])
+    seeing = dataclasses.replace(blind, state_dim=11, aux_state_weight=0.5)  # + the auxiliary state head
+    p, _ = policy.warm_start(tmp_path / "blind.npz", seeing)
+    assert p["aux_state_head"]["w"].shape == (cfg.d_model, 11) and "aux_state_head" not in policy.load(tmp_path / "blind.npz")[0]
+    moved = fit(other, tmp_path / "moved", cfg=seeing, init_from=tmp_path / "blind.npz", stop_at=2)
+    row = runlog.read_rows(tmp_path / "moved" / "loss.csv")[-1]
+    assert int(moved.opt.step) == 2 and np.isfinite(row["loss"]) and row["aux"] > 0
+    np.testing.assert_allclose(row["loss"], row["l1"] + cfg.kl_weight * row["kl"] + 0.5 * row["aux"], rtol=1e-5)
 
 
 # ----------------------------------------------------------------------------- the new step vs the old
@@ -559,6 +575,26 @@ def test_best_checkpoint_by_success_survives_a_resume(tmp_path):
     assert resumed.value == 0.5 and not (tmp_path / policy.BEST).exists()
     resumed.update({"param_norm": 3.0}, params, 6, {})  # an eval without success keeps nothing
     assert not (tmp_path / policy.BEST).exists()
+
+
+def test_aux_state_loss_is_the_head_error_on_the_state_at_t():
+    """aux_state_weight w: loss = the plain loss + w * mean |head(memory[0]) - state_t|, checked in NumPy."""
+    cfg0 = act.preset("tiny", use_images=False, use_state=False, state_dim=5)
+    cfg = dataclasses.replace(cfg0, aux_state_weight=0.5)
+    params = act.init(jax.random.PRNGKey(3), cfg)
+    rng = np.random.default_rng(0)
+    batch = {"obs": {"pose": rng.normal(size=(3, 2, 26)), "state": rng.normal(size=(3, 2, 5))},  # state t-1 != t
+             "action": rng.normal(size=(3, cfg.chunk, 26)), "is_pad": np.zeros((3, cfg.chunk), bool)}
+    batch = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32) if x.dtype != bool else jnp.asarray(x), batch)
+    key = jax.random.PRNGKey(1)
+    loss, m = train.loss_fn(params, cfg, batch, key, train=False)
+    plain = {k: v for k, v in params.items() if k != "aux_state_head"}
+    loss0, _ = train.loss_fn(plain, cfg0, batch, key, train=False)
+    mem = jax.vmap(lambda o, a: act.forward(params, cfg, o, a)["memory"])(batch["obs"], batch["action"])
+    head = params["aux_state_head"]
+    ref = np.abs(np.asarray(mem)[:, 0] @ np.asarray(head["w"]) + np.asarray(head["b"]) - np.asarray(batch["obs"]["state"][:, 1]))
+    np.testing.assert_allclose(float(m["aux"]), ref.mean(), rtol=1e-5)
+    np.testing.assert_allclose(float(loss), float(loss0) + 0.5 * ref.mean(), rtol=1e-5)
 
 
 def test_train_time_subtracts_only_the_evaluations_before(tmp_path):

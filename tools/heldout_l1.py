@@ -10,7 +10,10 @@ hand; median, p90, share within 30 mm): whether the policy picks the right block
 Inference mode (z = 0, no dropout), observations normalised with the POLICY's statistics. Reports
 the masked L1 in normalised units (comparable to the training loss's `l1`) and, in world units,
 the mean absolute error of the chunk's hand positions (mm), rotation columns and grip, overall and
-for the first predicted step alone (the one f = 0 ensembling leans on most).
+for the first predicted step alone (the one f = 0 ensembling leans on most). A policy trained with
+the auxiliary state loss (`train_act.py --aux-state W`) also reports `aux_block_position_mm`: how far
+its head's reading of each block's position is from the truth (the perception error a camera policy
+can afford: docs/results.md, "How precisely must a camera policy see the block?").
 """
 from __future__ import annotations
 
@@ -35,6 +38,16 @@ def batch_errors(params, cfg, norm, batch):
     return jnp.abs(pred - batch["action"]), jnp.abs(world(pred) - world(batch["action"]))
 
 
+def aux_errors(params, cfg, norm, batch):
+    """(B, blocks) world distance (m) between each block's position at t and the auxiliary head's reading."""
+    out = jax.vmap(lambda o: act.forward(params, cfg, o)["memory"])(batch["obs"])  # (B, T, d)
+    world = lambda s: data.unnormalize(norm, "state", s)
+    pred, true = world(jax.vmap(lambda m: act.aux_state(params, cfg, m))(out)), world(batch["obs"]["state"][:, -1])
+    n = cfg.state_dim // env.BLOCK_FEATURES
+    pos = lambda s: s[:, :n * env.BLOCK_FEATURES].reshape(len(s), n, env.BLOCK_FEATURES)[..., :3]
+    return jnp.linalg.norm(pos(pred) - pos(true), axis=-1)
+
+
 def early_batch(ds, norm, cfg, t_max: int, stride: int) -> dict:
     """Every episode's steps 0, stride, ... < t_max as one batch (the approach to the first grasp)."""
     ts = np.arange(0, t_max, stride)
@@ -55,13 +68,17 @@ def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int,
     """Held-out errors of the policy at `path` on `batches` random batches of the dataset at `data_dir`
     (or, with first_seconds, on every episode's first seconds, every 0.1 s)."""
     params, cfg, norm = policy.load(path)
-    keys = ["pose", "action"] + (["images"] if cfg.use_images else []) + (["state"] if cfg.use_state else [])
+    aux = bool(cfg.aux_state_weight)  # a head that reads the state from the images: how well it sees
+    keys = ["pose", "action"] + (["images"] if cfg.use_images else []) + (["state"] if cfg.use_state or aux else [])
     ds = data.load(data_dir, keys)
     dev = data.to_device(ds)
     dev["norm"] = norm  # the policy's normalisation, not the held-out set's
     step = jax.jit(lambda k: (lambda b: (*batch_errors(params, cfg, norm, b), b["is_pad"]))(
         data.sample(k, dev, batch_size, cfg.chunk, cfg.n_obs)))
-    norm_err, world_err, valid = [], [], []
+    norm_err, world_err, valid, aux_err = [], [], [], []
+    if aux:
+        aux_step = jax.jit(lambda k: aux_errors(params, cfg, norm, data.sample(k, dev, batch_size, cfg.chunk, cfg.n_obs)))
+        aux_err = [np.asarray(aux_step(jax.random.fold_in(jax.random.PRNGKey(seed), i))) for i in range(batches)]
     if first_seconds is not None:
         hz = round(ds.manifest["config"].get("ctrl_hz", env.EnvConfig().ctrl_hz))
         b = early_batch(ds, norm, cfg, int(round(first_seconds * hz)), max(1, hz // 10))
@@ -77,6 +94,10 @@ def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int,
         scale = 1000.0 if name.endswith("_mm") else 1.0
         out["chunk"][name] = float(w[v][:, idx].mean() * scale)
         out["first_step"][name] = float(w[:, 0][:, idx].mean() * scale)
+    if aux:
+        e = np.concatenate(aux_err) * 1000.0  # (N, blocks) mm
+        out["aux_block_position_mm"] = {"mean": float(e.mean()), "median": float(np.median(e)),
+                                        "within_5mm": float((e < 5).mean()), "examples": int(len(e))}
     if first_seconds is not None:  # the episode's first decision: where the chunk predicted at t = 0 ends
         start = w[::len(w) // len(ds.lengths), -1]  # (E, 26): each episode's t = 0 example, last chunk step
         err = np.sqrt(np.maximum((start[:, 0:3] ** 2).sum(1), (start[:, 13:16] ** 2).sum(1))) * 1000.0  # worse arm
