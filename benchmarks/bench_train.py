@@ -186,9 +186,10 @@ def bench(args) -> dict:
            "attn_impl": cfg.attn_impl, "dropout": cfg.dropout, "prng": jax.config.jax_default_prng_impl, "devices": mesh.size,
            "device_kind": jax.devices()[0].device_kind, "jax": jax.__version__, "lower_s": t1 - t0, "compile_s": t2 - t1,
            "analytic_gflop_per_step": 3 * fwd * args.batch / 1e9}
-    if args.compile_only:  # XLA's count of the one-step program (a scan's cost analysis counts its body once)
-        one = lowered if n == 1 else lower(cfg, args, mesh, ds, one_step=True)
-        res["xla_gflop_per_step_per_device"] = (xla_flops(one) or float("nan")) / 1e9
+    if args.compile_only:  # XLA's count of one step (a scan's cost analysis counts its body once); the
+        # compiled program's count first: on the GPU (jax 0.11.2) the lowered one's cost analysis gave none
+        flops = xla_flops(compiled) or xla_flops(lowered if n == 1 else lower(cfg, args, mesh, ds, one_step=True))
+        res["xla_gflop_per_step_per_device"] = (flops or float("nan")) / 1e9
         return res
     dev_ds = data.to_device(ds, rep)
     state = jax.device_put(train.init_state(jax.random.PRNGKey(0), cfg), rep)
