@@ -60,7 +60,17 @@ def summarise(out: dict, sel: np.ndarray) -> dict:
             **{k: counts[k] / max(n, 1) for k in FAILS}, **{f"n_{k}": counts[k] for k in metrics.CLASSES},
             "stalled": int(out["stalled"][sel].sum()), "conflict": int(out["conflict"][sel].sum()),
             "grasp_drop": int(out["grasp_drop"][sel].sum()), "off_table": int(out["off_table"][sel].sum()),
-            **progress(out, sel)}
+            **progress(out, sel), **placed(out, sel)}
+
+
+def placed(out: dict, sel: np.ndarray) -> dict:
+    """Share (95 % CI) of the selected episodes whose four blocks were all set down in their boxes and at
+    rest (env.State.placed); {} for runs recorded before it was kept."""
+    if "placed" not in out:
+        return {}
+    ok = np.asarray(out["placed"], bool)[sel]
+    lo, hi = io.wilson(int(ok.sum()), len(ok))
+    return {"placed": float(ok.mean()) if len(ok) else float("nan"), "placed_lo": lo, "placed_hi": hi}
 
 
 def progress(out: dict, sel: np.ndarray) -> dict:
@@ -82,11 +92,12 @@ def table(out: dict, fs: list[int]) -> list[dict]:
 def print_table(rows: list[dict], demo: dict | None) -> None:
     """Success, time and failure breakdown per f, the demonstrator and the paper."""
     head = f"{'':>10} | {'success (95% CI)':>21} | {'time (s)':>13} | " + " | ".join(f"{k[:14]:>14}" for k in FAILS)
-    print(head + " | sorted/episode")
+    print(head + " | sorted/episode | placed")
     line = lambda name, r: print(f"{name:>10} | {100 * r['success']:5.1f} % [{100 * r['success_lo']:4.1f}, "
                                  f"{100 * r['success_hi']:5.1f}] | {r['time_mean_s']:5.1f} ± {r['time_std_s']:4.1f} | "
                                  + " | ".join(f"{100 * r[k]:12.1f} %" for k in FAILS)
-                                 + f" | {r.get('sorted_mean', float('nan')):14.2f}")
+                                 + f" | {r.get('sorted_mean', float('nan')):14.2f}"
+                                 + f" | {100 * r.get('placed', float('nan')):5.1f} %")
     for r in rows:
         line(f"f={r['f']}", r)
     if demo:
@@ -135,7 +146,7 @@ def episode_rows(out: dict, dt: float) -> list[dict]:
             "off_table", "colour_error", "ejected", "blowup", "stall_s", "conflict_s", "drop_s", "wrong_s",
             "eject_s", "blowup_s",
             "last_progress_s",
-            "n_lifted", "n_sorted", "n_wrong")
+            "n_lifted", "n_sorted", "n_wrong", "placed", "placed_time")
     rows = []
     for i in range(len(out["class"])):
         row = {k: out[k][i].item() for k in keys if k in out}

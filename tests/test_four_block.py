@@ -17,7 +17,9 @@ def _out() -> dict:
             "stalled": np.array([c == "covariate_shift" for c in cls]), "conflict": np.zeros(n, bool),
             "grasp_drop": np.array([c == "dropped_while_grasping" for c in cls]), "off_table": np.zeros(n, bool),
             "n_sorted": np.array([4, 4, 3, 0, 4, 1, 0, 0]), "n_lifted": np.array([4, 4, 4, 1, 4, 2, 1, 1]),
-            "n_wrong": np.array([0, 0, 1, 0, 0, 0, 0, 0])}
+            "n_wrong": np.array([0, 0, 1, 0, 0, 0, 0, 0]),
+            "placed": np.array([True, False, False, False, True, False, False, False]),  # episode 1: knocked in
+            "placed_time": np.array([41.0, np.inf, np.inf, np.inf, 21.0, np.inf, np.inf, np.inf])}
 
 
 def test_table_counts_outcomes_time_and_progress():
@@ -32,6 +34,9 @@ def test_table_counts_outcomes_time_and_progress():
     assert r0["any_sorted"] == 0.75 and r19["two_sorted"] == 0.25
     lo, hi = r0["success_lo"], r0["success_hi"]
     assert 0.0 < lo < 0.5 < hi < 1.0  # Wilson interval around 2 / 4
+    assert r0["placed"] == 0.25 and r19["placed"] == 0.25 and 0.0 < r0["placed_lo"] < 0.25 < r0["placed_hi"]
+    old = {k: v for k, v in _out().items() if not k.startswith("placed")}  # a run recorded before `placed`
+    assert "placed" not in four_block.table(old, [0, 19])[0]
 
 
 def test_saved_episodes_rebuild_the_same_table(tmp_path):
@@ -45,6 +50,7 @@ def test_saved_episodes_rebuild_the_same_table(tmp_path):
     redo = four_block.retable(tmp_path, tmp_path / "again")
     assert [r["success"] for r in redo] == [r["success"] for r in rows]
     assert [r["sorted_mean"] for r in redo] == [r["sorted_mean"] for r in rows]
+    assert [r["placed"] for r in redo] == [r["placed"] for r in rows]
     assert (tmp_path / "again" / "table.csv").exists() and (tmp_path / "again" / "four_block.png").exists()
 
 
