@@ -3,6 +3,8 @@
 A *setting* is one method with its parameters, written `METHOD:key=value,...`:
 
     pte:f=10                 the paper's PTE with fixed f (m=0.05 unless given)
+    pte:f=10,g=5             the grippers at their own offset g (default f): their commands lag the
+                             arm's by f - g steps (g = 0 is grip_now)
     grip_now:f=10            PTE, the grippers at f = 0
     adaptive:caps=grip+speed,fmax=20,fmin=0,margin=2,hold=3,speed=1.0   adaptive f (ptejax.schedules);
                              grip=G caps the grip offset (default fmax; 0: grip_now)
@@ -27,10 +29,10 @@ import numpy as np
 from ptejax import distributed, env, executor, io, rollout, schedules, sweep
 
 METHODS = ("pte", "grip_now", "adaptive", "chunked", "naive")
-KEYS = {"pte": {"f", "m"}, "grip_now": {"f", "m"}, "chunked": {"n", "r"}, "naive": {"n", "r"},
+KEYS = {"pte": {"f", "g", "m"}, "grip_now": {"f", "m"}, "chunked": {"n", "r"}, "naive": {"n", "r"},
         "adaptive": {"caps", "fmax", "fmin", "grip", "m"} | set(schedules.PARAMS)}
 KEYS = {m: keys | {"sigma"} for m, keys in KEYS.items()}  # every method: the perception error
-INTS = {"f", "fmax", "fmin", "grip", "n", "r"}
+INTS = {"f", "g", "fmax", "fmin", "grip", "n", "r"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +84,7 @@ def lane_kwargs(s: Setting, k: int) -> dict:
     m = s.get("m", 0.05)
     if s.method in ("pte", "grip_now"):
         f = s.get("f", 0)
-        return dict(fs=[f, 0 if s.method == "grip_now" else f], m=m)
+        return dict(fs=[f, 0 if s.method == "grip_now" else s.get("g", f)], m=m)
     if s.method == "adaptive":
         fmax = s.get("fmax", k - 1)
         sched = sum(schedules.NAMES[c] for c in set(s.get("caps", "grip").split("+")))

@@ -201,14 +201,14 @@ def test_histories_clamp_at_the_start():
 def test_settings_parse_into_lanes():
     lane = speedups.lane_batch([speedups.parse(t, K) for t in
                                 ["pte:f=10", "grip_now:f=10", "adaptive:caps=grip+speed,fmax=20,fmin=2,speed=1.5",
-                                 "chunked:n=10", "naive:r=3"]], K)
-    assert lane.f.tolist() == [[10, 10], [10, 0], [20, 20], [0, 0], [0, 0]]
-    assert lane.sched.tolist() == [0, 0, schedules.GRIP | schedules.SPEED, 0, 0]
-    assert lane.mode.tolist() == [0, 0, 0, 1, 1] and lane.n.tolist()[3:] == [10, 9] and lane.r.tolist()[3:] == [1, 3]
+                                 "chunked:n=10", "naive:r=3", "pte:f=10,g=5"]], K)
+    assert lane.f.tolist() == [[10, 10], [10, 0], [20, 20], [0, 0], [0, 0], [10, 5]]
+    assert lane.sched.tolist() == [0, 0, schedules.GRIP | schedules.SPEED, 0, 0, 0]
+    assert lane.mode.tolist() == [0, 0, 0, 1, 1, 0] and lane.n.tolist()[3:5] == [10, 9] and lane.r.tolist()[3:5] == [1, 3]
     assert lane.p[2, schedules.PARAMS.index("speed")] == 1.5 and lane.fmin[2] == 2
 
 
-@pytest.mark.parametrize("text, msg", [("fast:f=1", "method"), ("pte:g=1", "keys"), ("pte:f=x", "an int"),
+@pytest.mark.parametrize("text, msg", [("fast:f=1", "method"), ("pte:q=1", "keys"), ("pte:f=10,g=25", "outside"), ("pte:f=x", "an int"),
                                        ("adaptive:caps=grip+wobble", "caps"), ("pte:f=30", "outside"),
                                        ("naive:r=3,n=10", "r \\(n - 1\\)"), ("pte:f=0,sigma=-0.01", "sigma"),
                                        ("pte:f=0,sigma=nan", "sigma")])
