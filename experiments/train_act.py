@@ -96,7 +96,7 @@ def parse(argv=None):
 def model_config(args, manifest) -> act.ACTConfig:
     """The preset, with the step's runtime fields, overrides from the flags and shapes from the dataset."""
     keys = manifest["keys"]
-    over = {**act.runtime(args.step, args.bf16), "state_dim": keys["state"]["shape"][0], "use_state": not args.no_state}
+    over = {**act.runtime(args.step, args.bf16, fused_attention=jax.default_backend() == "gpu"), "state_dim": keys["state"]["shape"][0], "use_state": not args.no_state}
     for name in ("use_images", "backbone", "conv_impl", "attn_impl", "kl_weight", "dropout", "aux_state_weight"):
         if getattr(args, name) is not None:
             over[name] = getattr(args, name)

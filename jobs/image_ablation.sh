@@ -11,7 +11,8 @@
 #   TASK=four DEMOS=200 VARIANTS="aux:--aux-state,1" bash jobs/image_ablation.sh   (four blocks: the head reads all four)
 #   DEMOS=4 STEPS=4 BATCH=8 NPC=2 PRESET=tiny TRAIN_S=300 EVAL_EVERY=2 EVAL_EPISODES=4 EPISODES=4 HELD=4 \
 #     DEADLINE=1500 OUT=/tmp/ia R=/tmp/ia/r bash jobs/image_ablation.sh                       (CPU check)
-# Back in $OUT: log.txt, results.tgz (per variant: loss.csv, eval.csv, config.json, heldout.json, sweep/ or four_block/),
+# Back in $OUT: log.txt, results.tgz (per variant: loss.csv, eval.csv, config.json, heldout.json (best checkpoint),
+# heldout_last.json (last checkpoint), sweep/ or four_block/),
 # image_<variant>.npz (float16 exports of the best checkpoints, when they fit the return limit).
 set -u
 OUT=${OUT:-runs/image_ablation_out}; R=${R:-runs/image_ablation}; PRESET=${PRESET:-small}
@@ -46,6 +47,11 @@ for v in $VARIANTS; do
   n=$(name $v)
   [ -f $R/held/manifest.json ] && [ -f $(best $n)/ckpt.npz ] && run 60 python tools/heldout_l1.py --policy $(best $n) \
       --data $R/held --out $R/$n/heldout.json
+done
+for v in $VARIANTS; do  # the last checkpoints too: the best ones may come from different steps
+  n=$(name $v)
+  [ -f $R/held/manifest.json ] && [ -f $R/$n/ckpt/ckpt.npz ] && run 60 python tools/heldout_l1.py --policy $R/$n/ckpt \
+      --data $R/held --out $R/$n/heldout_last.json
 done
 for v in $VARIANTS; do
   n=$(name $v)

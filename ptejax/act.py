@@ -113,6 +113,11 @@ class ACTConfig:
         return 1 if not f else self.state_dim // f + int(self.state_dim % f > 0)
 
     @property
+    def env_image_hw(self):
+        """The per-eye (H, W) an env must render for this policy (env.EnvConfig.image_hw); None: it reads no images."""
+        return tuple(self.image_hw) if self.use_images else None
+
+    @property
     def pair_hw(self) -> tuple:
         """(H, 2W): the height and width of one stereo pair image."""
         return (self.image_hw[0], 2 * self.image_hw[1])
@@ -146,8 +151,11 @@ RUNTIME_FIELDS = ("matmul_dtype", "act_dtype", "conv_impl", "fuse_qkv", "scan_la
 STEPS = ("old", "new")
 
 
-def runtime(step: str = "new", bf16: bool = False) -> dict:
-    """Runtime field overrides of the "old" step (the original) or the "new" one, in bf16 or float32."""
+def runtime(step: str = "new", bf16: bool = False, fused_attention: bool = False) -> dict:
+    """Runtime field overrides of the "old" step (the original) or the "new" one, in bf16 or float32.
+
+    fused_attention (a GPU): the new bf16 step's attention by cuDNN's fused kernel (1.10x the base step
+    on an H100, experiments/RESULTS.md); elsewhere it has no effect."""
     if step not in STEPS:
         raise ValueError(f"step={step!r}; expected one of {STEPS}")
     dtype = "bfloat16" if bf16 else "float32"
@@ -156,7 +164,8 @@ def runtime(step: str = "new", bf16: bool = False) -> dict:
                 "scan_layers": False}
     # Stacks unrolled: on an H100 the lax.scan over layers cost the base step 10 ms of 38 (copies of the
     # stacked carries in the backward pass), more than any other lever gained (experiments/RESULTS.md).
-    return {"matmul_dtype": dtype, "act_dtype": dtype, "conv_impl": "mixed", "fuse_qkv": True, "scan_layers": False}
+    return {"matmul_dtype": dtype, "act_dtype": dtype, "conv_impl": "mixed", "fuse_qkv": True, "scan_layers": False,
+            "attn_impl": "cudnn" if fused_attention and bf16 else "einsum"}
 
 
 PRESETS = {

@@ -5,6 +5,7 @@ normalisation statistics: a training run's latest state (RUN/ckpt/ckpt.npz, para
 state), its best-by-evaluation params (RUN/ckpt_best/ckpt.npz), or a params-only export.
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -40,6 +41,8 @@ def load(path) -> tuple:
     file = resolve(path)
     flat, meta = checkpoint.read(file)
     cfg = model_config(meta, file)
+    if cfg.attn_impl == "cudnn" and jax.default_backend() != "gpu":  # cuDNN's kernel is GPU-only; XLA's form computes the same
+        cfg = dataclasses.replace(cfg, attn_impl="xla")
     try:
         norm = data.norm_from_json(meta["norm"])
     except (KeyError, TypeError, ValueError, AttributeError) as e:

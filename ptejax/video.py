@@ -332,6 +332,6 @@ def policy_video(policy_path, task: str, condition, f: int, m: float, seed: int,
                  vcfg: VideoConfig = VideoConfig(), **kw) -> Written:
     """policy_video_of for the policy saved at `policy_path` (a checkpoint or exported policy)."""
     params, act_cfg, norm = policy.load(policy_path)
-    sys = env.make(env.EnvConfig(task=task, image_hw=tuple(act_cfg.image_hw) if act_cfg.use_images else None))
+    sys = env.make(env.EnvConfig(task=task, image_hw=act_cfg.env_image_hw))
     return policy_video_of(sys, params, act_cfg, norm, condition, f, m, seed, out_path, vcfg, **kw)
 

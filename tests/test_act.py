@@ -311,3 +311,26 @@ def test_block_tokens_project_each_block_and_the_rest():
         == dataclasses.replace(cfg, state_block_features=0)  # policies saved before the field load as one token
     with pytest.raises(ValueError, match="state_block_features=8"):
         act.preset("tiny", state_dim=8, state_block_features=8)
+
+
+def test_fused_attention_is_a_gpu_default_and_loads_on_the_cpu(tiny, tmp_path):
+    """The new bf16 step fuses attention on a GPU; a policy trained so loads here with XLA's form of it."""
+    from ptejax import checkpoint, policy
+    assert act.runtime("new", True, fused_attention=True)["attn_impl"] == "cudnn"
+    assert act.runtime("new", False, fused_attention=True)["attn_impl"] == "einsum"  # cuDNN's kernel is 16-bit
+    assert act.runtime("new", True)["attn_impl"] == act.runtime("old", True).get("attn_impl", "einsum") == "einsum"
+    _, params = tiny
+    gpu = act.preset("tiny", state_dim=S, **act.runtime("new", True, fused_attention=True))
+    norm = {k: {"mean": np.zeros(n, np.float32), "std": np.ones(n, np.float32)}
+            for k, n in (("pose", 26), ("state", S), ("action", 26))}
+    checkpoint.save(tmp_path / "p.npz", {"params": params}, {"config": {"model": gpu.to_dict()}, "norm": norm})
+    p2, cfg, _ = policy.load(tmp_path / "p.npz")
+    assert cfg == dataclasses.replace(gpu, attn_impl="xla")
+    obs, _ = example(cfg)
+    ref = APPLY(params, dataclasses.replace(gpu, attn_impl="einsum"), obs)[0]
+    np.testing.assert_allclose(APPLY(p2, cfg, obs)[0], ref, rtol=0.05, atol=0.05)  # bf16 both
+
+
+def test_env_image_hw_is_what_the_policy_reads():
+    assert act.preset("tiny").env_image_hw == (16, 16) and act.preset("small").env_image_hw == (48, 64)
+    assert act.preset("tiny", use_images=False).env_image_hw is None

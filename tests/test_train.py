@@ -334,7 +334,9 @@ def test_heldout_l1_trained_beats_untrained(full_run, tmp_path):
     out, _, _ = full_run
     ds_dir = tmp_path / "held"
     w = data.DatasetWriter(ds_dir, {"task": "synthetic"})
-    w.add(*data.synthetic(6, t_max=40, state_dim=7, image_hw=(16, 16), seed=0))
+    eps, lengths, seeds = data.synthetic(6, t_max=40, state_dim=7, image_hw=(16, 16), seed=0)
+    eps["state"][..., :3] += 0.005 * np.arange(40)[None, :, None]  # the block drifts: t = 0 differs from t = 2
+    w.add(eps, lengths, seeds)
     w.close()
     policy.export(out, tmp_path / "trained.npz")
     flat, meta = checkpoint.read(tmp_path / "trained.npz")
@@ -369,6 +371,9 @@ def test_heldout_l1_trained_beats_untrained(full_run, tmp_path):
     early_untrained = run(tmp_path / "untrained.npz", "--first-seconds", "1.0")
     assert early["l1_normalised"] < 0.7 * early_untrained["l1_normalised"]
     assert early["start_chunk_end_mm"]["median"] < early_untrained["start_chunk_end_mm"]["median"]
+    early_aux = run(tmp_path / "zero_head.npz", "--first-seconds", "1.0")["aux_block_position_mm"]  # the early examples
+    ref0 = 1000 * np.median(np.linalg.norm(held.arrays["state"][held.starts, :3] - mean, axis=1))  # each t = 0
+    assert early_aux["examples"] == 60 and abs(early_aux["at_start_median"] - ref0) < 1e-3 * ref0, (early_aux, ref0)
 
 
 @pytest.mark.slow
@@ -635,3 +640,25 @@ def test_shipped_four_block_policy_heads_for_the_first_block():
     hands = np.stack([np.asarray(end)[:, 0:2], np.asarray(end)[:, 13:15]], 1)  # (8, 2 arms, xy)
     dist = np.linalg.norm(hands - np.asarray(block0)[:, None, :2], axis=2).min(1)  # the nearer hand
     assert (dist < 0.03).sum() >= 7, dist  # the one-token model of the same call: 2 of 8 beyond 7 cm
+
+
+@pytest.mark.slow  # one rendered single-block reset compile (~15 s)
+def test_shipped_camera_policy_reads_the_block_from_its_images():
+    """assets/policy_image: images + arm pose, no privileged state; at fresh resets (rendered here, on the
+    CPU) its training-only auxiliary head reads the block's position far closer than the training mean
+    does, though not within the 5 mm a grasp needs (about 3 cm at rest: docs/results.md)."""
+    from ptejax import env
+    params, cfg, norm = policy.load(ROOT / "assets" / "policy_image")
+    assert cfg.use_images and not cfg.use_state and cfg.aux_state_weight > 0
+    sys_ = env.make(env.EnvConfig(task="single", image_hw=cfg.image_hw))
+
+    def read(key, cond):
+        o = env.reset(sys_, key, cond).obs
+        obs = {"pose": data.normalize(norm, "pose", jnp.stack([o["pose"]] * 2)), "images": jnp.stack([o["images"]] * 2)}
+        seen = data.unnormalize(norm, "state", act.aux_state(params, cfg, act.forward(params, cfg, obs)["memory"]))
+        return seen[:3], o["state"][:3]
+
+    seen, true = jax.jit(jax.vmap(read))(jax.random.split(jax.random.PRNGKey(7), 8), jnp.arange(8) % 4)
+    err = np.linalg.norm(np.asarray(seen) - np.asarray(true), axis=1)  # (8,) m
+    prior = np.linalg.norm(np.asarray(norm["state"]["mean"][:3]) - np.asarray(true), axis=1)  # a head that sees nothing
+    assert np.median(err) < 0.06 and np.median(err) < 0.3 * np.median(prior), (err, prior)

@@ -13,7 +13,8 @@ the mean absolute error of the chunk's hand positions (mm), rotation columns and
 for the first predicted step alone (the one f = 0 ensembling leans on most). A policy trained with
 the auxiliary state loss (`train_act.py --aux-state W`) also reports `aux_block_position_mm`: how far
 its head's reading of each block's position is from the truth (the perception error a camera policy
-can afford: docs/results.md, "How precisely must a camera policy see the block?").
+can afford: docs/results.md, "How precisely must a camera policy see the block?"); with --first-seconds
+over those early examples, and `at_start_median` at t = 0 (the block at rest, seen from afar).
 """
 from __future__ import annotations
 
@@ -76,7 +77,7 @@ def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int,
     step = jax.jit(lambda k: (lambda b: (*batch_errors(params, cfg, norm, b), b["is_pad"]))(
         data.sample(k, dev, batch_size, cfg.chunk, cfg.n_obs)))
     norm_err, world_err, valid, aux_err = [], [], [], []
-    if aux:
+    if aux and first_seconds is None:
         aux_step = jax.jit(lambda k: aux_errors(params, cfg, norm, data.sample(k, dev, batch_size, cfg.chunk, cfg.n_obs)))
         aux_err = [np.asarray(aux_step(jax.random.fold_in(jax.random.PRNGKey(seed), i))) for i in range(batches)]
     if first_seconds is not None:
@@ -84,6 +85,8 @@ def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int,
         b = early_batch(ds, norm, cfg, int(round(first_seconds * hz)), max(1, hz // 10))
         n, w = jax.jit(lambda b: batch_errors(params, cfg, norm, b))(b)
         norm_err, world_err, valid = [np.asarray(n)], [np.asarray(w)], [~np.asarray(b["is_pad"])]
+        if aux:  # the same early examples: how well the head sees the block before any grasp
+            aux_err = [np.asarray(jax.jit(lambda b: aux_errors(params, cfg, norm, b))(b))]
     for i in range(0 if first_seconds is not None else batches):
         n, w, pad = step(jax.random.fold_in(jax.random.PRNGKey(seed), i))
         norm_err.append(np.asarray(n)), world_err.append(np.asarray(w)), valid.append(~np.asarray(pad))
@@ -98,6 +101,9 @@ def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int,
         e = np.concatenate(aux_err) * 1000.0  # (N, blocks) mm
         out["aux_block_position_mm"] = {"mean": float(e.mean()), "median": float(np.median(e)),
                                         "within_5mm": float((e < 5).mean()), "examples": int(len(e))}
+    if aux and first_seconds is not None:  # each episode's t = 0 example: the block seen at rest, arms at home
+        e0 = np.concatenate(aux_err)[::len(w) // len(ds.lengths)] * 1000.0
+        out["aux_block_position_mm"]["at_start_median"] = float(np.median(e0))
     if first_seconds is not None:  # the episode's first decision: where the chunk predicted at t = 0 ends
         start = w[::len(w) // len(ds.lengths), -1]  # (E, 26): each episode's t = 0 example, last chunk step
         err = np.sqrt(np.maximum((start[:, 0:3] ** 2).sum(1), (start[:, 13:16] ** 2).sum(1))) * 1000.0  # worse arm
