@@ -68,6 +68,8 @@ def parse(argv=None):
     g.add_argument("--state-only", dest="use_images", action="store_false")
     p.add_argument("--no-state", action="store_true", help="ignore the privileged state (pose + images)")
     p.add_argument("--backbone", choices=sorted(backbone.BACKBONES), default=None)
+    p.add_argument("--cnn-channels", type=int, nargs="+", default=None, metavar="C",
+                   help="the cnn backbone's channels, one stride-2 stage each (more stages: fewer, coarser tokens)")
     p.add_argument("--conv-impl", choices=act.CONV_IMPLS, default=None, help="override the step's convolutions")
     p.add_argument("--attn-impl", choices=act.ATTN_IMPLS, default=None,
                    help="override the step's attention (cudnn: fused, on a GPU with --bf16)")
@@ -100,6 +102,8 @@ def model_config(args, manifest) -> act.ACTConfig:
     for name in ("use_images", "backbone", "conv_impl", "attn_impl", "kl_weight", "dropout", "aux_state_weight"):
         if getattr(args, name) is not None:
             over[name] = getattr(args, name)
+    if args.cnn_channels is not None:
+        over["cnn_channels"] = tuple(args.cnn_channels)
     if args.block_tokens:
         over["state_block_features"] = env.BLOCK_FEATURES
     if "images" in keys:
