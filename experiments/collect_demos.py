@@ -36,6 +36,8 @@ def main():
     p.add_argument("--batch", type=int, default=256, help="episodes per jitted rollout (and per shard)")
     p.add_argument("--image-size", default="64x48", help="per-eye W x H of the stored images")
     p.add_argument("--state-only", action="store_true", help="store no images")
+    p.add_argument("--supersample", type=int, default=1,
+                   help="rays per pixel side, averaged (area sampling: sub-pixel edges show as blends)")
     p.add_argument("--seconds", type=float, default=None,
                    help="episode horizon (default: the env's, 15 s single / 75 s four); the demonstrator's "
                         "episodes that do not finish inside it are dropped, and a shorter one renders less")
@@ -48,7 +50,7 @@ def main():
         ecfg = expert.from_arguments(args.task, args)
         manifest = collect.collect(args.out, args.task, args.episodes, args.seed, args.batch,
                                    None if args.state_only else parse_hw(args.image_size), ecfg,
-                                   args.seconds, extra_config={"collector_cli": vars(args)})
+                                   args.seconds, extra_config={"collector_cli": vars(args)}, supersample=args.supersample)
     except ValueError as e:
         p.error(str(e))
     stats = manifest["config"]["stats"]

@@ -200,7 +200,7 @@ def main():
         extra = {path: parse(args.policy_methods, policies[path][1].chunk) for path in args.policies}
     except ValueError as e:
         p.error(str(e))
-    make = lambda pol, c=control.ControlConfig(): env.make(env.EnvConfig(task=args.task, image_hw=pol[1].env_image_hw, control=c,
+    make = lambda pol, c=control.ControlConfig(): env.make(env.EnvConfig(task=args.task, **pol[1].env_images, control=c,
                                                                      max_seconds=args.seconds))
     name = lambda path: Path(path).stem if Path(path).name != "ckpt" else Path(path).parent.name
     jobs = [(make(base), base, settings, {"policy": name(args.policy), "control": "default"})]

@@ -27,7 +27,7 @@ def run(policy_path: str, fs: list[int], episodes: int, task: str, condition: st
         variants=("pte",)):
     """Run the whole sweep (variant x f x episode lanes) as one program; returns (per-episode arrays, wall s, sys)."""
     params, act_cfg, norm = policy.load(policy_path)
-    sys = env.make(env.EnvConfig(task=task, image_hw=act_cfg.env_image_hw))
+    sys = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
     lay = sweep.layout(variants, fs, episodes)
     t0 = time.time()
     out = rollout.policy_episodes(sys, rollout.PolicySpec(act_cfg=act_cfg), params, norm,

@@ -109,6 +109,7 @@ def model_config(args, manifest) -> act.ACTConfig:
     if "images" in keys:
         _, h, w2, _ = keys["images"]["shape"]  # (3, H, 2W, 3) per step
         over["image_hw"] = (h, w2 // 2)
+        over["image_supersample"] = int(manifest["config"].get("image_supersample", 1))  # how they were rendered
     cfg = act.preset(args.preset, **over)
     if cfg.use_images and "images" not in keys:
         raise ValueError(f"{args.data}: the model uses images but the dataset has none "

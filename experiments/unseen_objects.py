@@ -162,7 +162,7 @@ def main():
     loaded = policy.load(args.policy)
     check_policy(args.policy, loaded[1])
     sizes(args)
-    cfg = env.EnvConfig(task="single", image_hw=tuple(loaded[1].image_hw), max_seconds=args.seconds)
+    cfg = env.EnvConfig(task="single", **loaded[1].env_images, max_seconds=args.seconds)
     results, walls, outdir = {}, {}, Path(args.out)
     for name in args.objects:
         t0 = time.time()

@@ -11,6 +11,7 @@
 #   TASK=four DEMOS=200 VARIANTS="aux:--aux-state,1" bash jobs/image_ablation.sh   (four blocks: the head reads all four)
 #   SIZE=128x96 COLLECT_S=300 VARIANTS="aux:--aux-state,1 aux5:--aux-state,1,--cnn-channels,16,32,64,64,64" \
 #     bash jobs/image_ablation.sh          (twice the resolution per eye; a fifth stage keeps today's token count)
+#   SS=4 VARIANTS="aux:--aux-state,1" bash jobs/image_ablation.sh   (4 x 4 rays a pixel, averaged: the same images' size)
 #   DEMOS=4 STEPS=4 BATCH=8 NPC=2 PRESET=tiny TRAIN_S=300 EVAL_EVERY=2 EVAL_EPISODES=4 EPISODES=4 HELD=4 \
 #     DEADLINE=1500 OUT=/tmp/ia R=/tmp/ia/r bash jobs/image_ablation.sh                       (CPU check)
 # Back in $OUT: log.txt, results.tgz (per variant: loss.csv, eval.csv, config.json, heldout.json (best checkpoint),
@@ -20,7 +21,7 @@ set -u
 OUT=${OUT:-runs/image_ablation_out}; R=${R:-runs/image_ablation}; PRESET=${PRESET:-small}
 DEMOS=${DEMOS:-400}; DSEED=${DSEED:-0}; TRAIN_S=${TRAIN_S:-300}; STEPS=${STEPS:-40000}; BATCH=${BATCH:-256}
 LR=${LR:-3e-4}; NPC=${NPC:-10}; EVAL_EVERY=${EVAL_EVERY:-2000}; EVAL_EPISODES=${EVAL_EPISODES:-32}
-EPISODES=${EPISODES:-100}; HELD=${HELD:-16}; SIZE=${SIZE:-64x48}; COLLECT_S=${COLLECT_S:-200}; VARIANTS=${VARIANTS:-plain aux:--aux-state,1}; TASK=${TASK:-single}
+EPISODES=${EPISODES:-100}; HELD=${HELD:-16}; SIZE=${SIZE:-64x48}; SS=${SS:-1}; COLLECT_S=${COLLECT_S:-200}; VARIANTS=${VARIANTS:-plain aux:--aux-state,1}; TASK=${TASK:-single}
 [ $TASK = four ] && { DEMO_S=${DEMO_S:-50}; EVAL_EVERY=${EVAL_EVERY_FOUR:-0}; }  # a four-block evaluation is 1,200 steps
 SECONDS_ARG=${DEMO_S:+--seconds $DEMO_S}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
@@ -35,7 +36,7 @@ ship() { [ -f $(best $1)/ckpt.npz ] && python -c \
   find $OUT -name 'image_*.npz' -size +15M -delete; true; }  # a base export (28 MB) cannot come back
 
 run $COLLECT_S python experiments/collect_demos.py --task $TASK --episodes $DEMOS --batch $DEMOS --seed $DSEED $SECONDS_ARG \
-    --image-size $SIZE --out $R/demos
+    --image-size $SIZE --supersample $SS --out $R/demos
 [ -f $R/demos/manifest.json ] || { log "no demonstrations: stop"; exit 1; }
 for v in $VARIANTS; do
   run $(( TRAIN_S + 60 )) python experiments/train_act.py --data $R/demos --out $R/$(name $v) --preset $PRESET --images \
@@ -45,7 +46,7 @@ done
 wait
 for v in $VARIANTS; do ship $(name $v); done
 run 90 python experiments/collect_demos.py --task $TASK --episodes $HELD --batch $HELD --seed $(( DSEED + 12345 )) $SECONDS_ARG \
-    --image-size $SIZE --out $R/held
+    --image-size $SIZE --supersample $SS --out $R/held
 for v in $VARIANTS; do
   n=$(name $v)
   [ -f $R/held/manifest.json ] && [ -f $(best $n)/ckpt.npz ] && run 60 python tools/heldout_l1.py --policy $(best $n) \

@@ -57,6 +57,7 @@ class ACTConfig:
     # makes the image features carry where the blocks are. The head is not used at inference.
     aux_state_weight: float = 0.0
     image_hw: tuple = (48, 64)  # (H, W) of ONE eye; a stereo pair is (H, 2W)
+    image_supersample: int = 1  # how the env renders them: rays per pixel side (env.EnvConfig; the data's)
     chunk: int = 25
     action_dim: int = 26
     pose_dim: int = 26
@@ -96,6 +97,8 @@ class ACTConfig:
         for name in ("matmul_dtype", "act_dtype"):
             if getattr(self, name) not in DTYPES:
                 raise ValueError(f"{name}={getattr(self, name)!r}; expected one of {DTYPES}")
+        if not (isinstance(self.image_supersample, int) and self.image_supersample >= 1):
+            raise ValueError(f"image_supersample={self.image_supersample!r}: expected an int >= 1")
         if not self.aux_state_weight >= 0:
             raise ValueError(f"aux_state_weight={self.aux_state_weight}: expected a finite number >= 0")
         f = self.state_block_features
@@ -113,9 +116,10 @@ class ACTConfig:
         return 1 if not f else self.state_dim // f + int(self.state_dim % f > 0)
 
     @property
-    def env_image_hw(self):
-        """The per-eye (H, W) an env must render for this policy (env.EnvConfig.image_hw); None: it reads no images."""
-        return tuple(self.image_hw) if self.use_images else None
+    def env_images(self) -> dict:
+        """The env.EnvConfig fields that render what this policy reads (image_hw None: it reads no images)."""
+        return {"image_hw": tuple(self.image_hw) if self.use_images else None,
+                "image_supersample": self.image_supersample if self.use_images else 1}
 
     @property
     def pair_hw(self) -> tuple:

@@ -71,6 +71,7 @@ class EnvConfig:
     ctrl_hz: float = 20.0
     max_seconds: float | None = None  # None: 15 s for single, 75 s for four
     image_hw: tuple[int, int] | None = None  # per-eye (H, W) of obs["images"]; None: state only
+    image_supersample: int = 1  # rays per pixel side, averaged (render.RenderConfig.supersample)
     control: ControlConfig = ControlConfig()
     home_height: float = 0.20  # TCP height of the rest pose (m)
     solver_iterations: int | None = None  # None: the scene's 5 Newton iterations (fewer lose grasps)
@@ -109,6 +110,9 @@ class EnvConfig:
         if hw is not None and not (isinstance(hw, tuple) and len(hw) == 2 and all(
                 isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_)) and v >= 4 for v in hw)):
             raise ValueError(f"image_hw={hw!r}: allowed None (state only) or a tuple (H, W) of ints >= 4")
+        s = self.image_supersample
+        if not (isinstance(s, numbers.Integral) and not isinstance(s, (bool, np.bool_)) and 1 <= s <= 8):
+            raise ValueError(f"image_supersample={s!r}: allowed an int in [1, 8] (rays per pixel side)")
         if not isinstance(self.rules, tasks.Rules):
             raise ValueError(f"rules={self.rules!r}: allowed a tasks.Rules")
 
@@ -364,7 +368,7 @@ def observe(sys: Sys, state: State) -> dict:
     flags = jnp.stack([state.swapped, state.lights_off]).astype(jnp.float32)
     obs = {"pose": tcp_pose(sys, state), "state": jnp.concatenate([blocks.ravel(), flags])}
     if sys.cfg.image_hw is not None:
-        obs["images"] = render_images(sys, state, sys.cfg.image_hw)
+        obs["images"] = render_images(sys, state, sys.cfg.image_hw, sys.cfg.image_supersample)
     return obs
 
 
@@ -382,10 +386,10 @@ def geom_rgba(sys: Sys, state: State) -> jax.Array:
     return rgba
 
 
-def render_images(sys: Sys, state: State, hw: tuple[int, int]) -> jax.Array:
+def render_images(sys: Sys, state: State, hw: tuple[int, int], supersample: int = 1) -> jax.Array:
     """The three stereo pairs, (3, H, 2W, 3) uint8."""
     from ptejax import render
-    rcfg = render.RenderConfig(height=hw[0], width=hw[1])
+    rcfg = render.RenderConfig(height=hw[0], width=hw[1], supersample=supersample)
     return render.render_pairs(rcfg, sys.model, state.data, geom_rgba(sys, state), state.lights_off,
                                sys.idx.cameras)
 

@@ -38,7 +38,7 @@ def make_eval_fn(task: str, act_cfg, episodes: int, seed: int = 0, max_seconds: 
 
     The env is built once; the rollout compiles on the first call and is reused (same shapes).
     """
-    ecfg = env.EnvConfig(task=task, image_hw=act_cfg.env_image_hw, max_seconds=max_seconds)
+    ecfg = env.EnvConfig(task=task, **act_cfg.env_images, max_seconds=max_seconds)
     if act_cfg.use_state and act_cfg.state_dim != ecfg.state_dim:
         raise ValueError(f"the model reads a state of {act_cfg.state_dim} numbers; task {task!r} gives {ecfg.state_dim}")
     sys = env.make(ecfg)

@@ -20,6 +20,7 @@ per-(geom, eye) tables gathered per pixel.
 from __future__ import annotations
 
 import dataclasses
+import numbers
 
 import jax
 import jax.numpy as jnp
@@ -48,12 +49,21 @@ class RenderConfig:
 
     `geom_last` only picks the memory layout of the intersection grid, (eye, row, column, geom)
     instead of (geom, eye, row, column); the images are the same, the speed may differ by device.
+    `supersample` s > 1 casts s x s rays per pixel and averages them, as a camera's pixel integrates the
+    light over its area: an edge inside a pixel then shows as a blend, so a block moved by a fraction of
+    a pixel changes the image (with one ray per pixel it mostly does not). Depth is then the nearest.
     """
 
     height: int = 48
     width: int = 64
     depth: bool = False
     geom_last: bool = False
+    supersample: int = 1
+
+    def __post_init__(self):
+        s = self.supersample
+        if not (isinstance(s, numbers.Integral) and not isinstance(s, bool) and 1 <= s <= 8):
+            raise ValueError(f"supersample={s!r}: allowed an int in [1, 8] (rays per pixel side)")
 
 
 def default_rgba(model) -> np.ndarray:
@@ -262,6 +272,12 @@ def _shade(m, rgba, lights_off, o, lcoef, light, t, gid, h: int, w: int):
 
 def _render_eyes(rcfg: RenderConfig, m, d, rgba, lights_off, cam_ids: tuple[int, ...]):
     """Images in [0, 1] (E, H, W, 3) and depths (E, H, W) of the cameras cam_ids."""
+    s = rcfg.supersample
+    if s > 1:  # s x s sub-pixels a pixel: their rays sample its area
+        fine = dataclasses.replace(rcfg, height=rcfg.height * s, width=rcfg.width * s, supersample=1)
+        img, depth = _render_eyes(fine, m, d, rgba, lights_off, cam_ids)  # (E, sH, sW, 3), (E, sH, sW)
+        e, h, w = img.shape[0], rcfg.height, rcfg.width
+        return img.reshape(e, h, s, w, s, 3).mean((2, 4)), depth.reshape(e, h, s, w, s).min((2, 4))
     h, w = rcfg.height, rcfg.width
     rgba = jnp.asarray(rgba, jnp.float32)
     with jax.named_scope("render_frames"):

@@ -204,6 +204,13 @@ def _policy_episodes(sys, spec, params, norm, keys, conditions, lanes, starts, b
     return distributed.per_device(run)((sys, params, norm), keys, conditions, lanes, starts, biases)  # no cross-device traffic
 
 
+def check_env(ecfg: env.EnvConfig, act_cfg) -> None:
+    """One clear line unless the env renders the images the policy reads (size and supersampling)."""
+    want, got = act_cfg.env_images, {"image_hw": ecfg.image_hw, "image_supersample": ecfg.image_supersample}
+    if act_cfg.use_images and want != got:
+        raise ValueError(f"the env renders {got}, but the policy reads {want}")
+
+
 def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditions, lanes: executor.Lane,
                     steps: int, starts=None, hook: Hook = Hook(), biases=None) -> dict:
     """A flat batch of closed-loop rollouts as ONE program, sharded over all processes' devices.
@@ -214,6 +221,7 @@ def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditio
     count. The lanes are checked once here (f in [0, k), finite m). Returns NumPy, all B lanes on every process.
     """
     executor.check(lanes, spec.act_cfg.chunk)
+    check_env(sys.cfg, spec.act_cfg)
     shard, repl = shardings(len(np.asarray(conditions)))
     put = lambda x: None if x is None else distributed.put_lanes(jax.tree.map(jnp.asarray, x), shard)
     sys, params, norm = distributed.put_lanes((sys, params, norm), repl)

@@ -315,9 +315,7 @@ def policy_video_of(sys: env.Sys, params, act_cfg, norm, condition, f: int, m: f
     """
     lane = jax.tree.map(lambda x: x[0], executor.lanes([f], [m])) if lane is None else lane
     executor.check(lane, act_cfg.chunk)
-    want_hw = tuple(act_cfg.image_hw) if act_cfg.use_images else None
-    if sys.cfg.image_hw != want_hw:
-        raise ValueError(f"env image_hw={sys.cfg.image_hw}, but the policy reads {want_hw}")
+    rollout.check_env(sys.cfg, act_cfg)
     cond = condition_index(condition, episode)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), episode)
     spec = rollout.PolicySpec(act_cfg=act_cfg)
@@ -332,6 +330,6 @@ def policy_video(policy_path, task: str, condition, f: int, m: float, seed: int,
                  vcfg: VideoConfig = VideoConfig(), **kw) -> Written:
     """policy_video_of for the policy saved at `policy_path` (a checkpoint or exported policy)."""
     params, act_cfg, norm = policy.load(policy_path)
-    sys = env.make(env.EnvConfig(task=task, image_hw=act_cfg.env_image_hw))
+    sys = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
     return policy_video_of(sys, params, act_cfg, norm, condition, f, m, seed, out_path, vcfg, **kw)
 

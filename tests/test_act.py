@@ -331,6 +331,16 @@ def test_fused_attention_is_a_gpu_default_and_loads_on_the_cpu(tiny, tmp_path):
     np.testing.assert_allclose(APPLY(p2, cfg, obs)[0], ref, rtol=0.05, atol=0.05)  # bf16 both
 
 
-def test_env_image_hw_is_what_the_policy_reads():
-    assert act.preset("tiny").env_image_hw == (16, 16) and act.preset("small").env_image_hw == (48, 64)
-    assert act.preset("tiny", use_images=False).env_image_hw is None
+def test_env_images_are_what_the_policy_reads():
+    from ptejax import env, rollout
+    assert act.preset("small").env_images == {"image_hw": (48, 64), "image_supersample": 1}
+    assert act.preset("tiny", use_images=False, image_supersample=2).env_images == {"image_hw": None,
+                                                                                     "image_supersample": 1}
+    seeing = act.preset("small", image_supersample=2)
+    rollout.check_env(env.EnvConfig(**seeing.env_images), seeing)
+    with pytest.raises(ValueError, match=r"the env renders \{'image_hw': \(48, 64\), 'image_supersample': 1\}, "
+                                         r"but the policy reads \{'image_hw': \(48, 64\), 'image_supersample': 2\}"):
+        rollout.check_env(env.EnvConfig(image_hw=(48, 64)), seeing)
+    rollout.check_env(env.EnvConfig(image_hw=(48, 64)), act.preset("tiny", use_images=False))  # reads none
+    with pytest.raises(ValueError, match=r"image_supersample=0: allowed an int in \[1, 8\]"):
+        env.EnvConfig(image_hw=(48, 64), image_supersample=0)

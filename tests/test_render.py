@@ -254,3 +254,21 @@ def test_unsupported_geom_types_are_rejected():
         '<mujoco><worldbody><geom type="cylinder" size="0.1 0.1"/></worldbody></mujoco>')
     with pytest.raises(NotImplementedError, match="cylinder"):
         render._geom_kinds(model)
+
+
+@pytest.mark.slow  # one more render compile
+def test_supersampling_averages_the_rays_of_each_pixel(sc):
+    """supersample=3 at H/3 x W/3: each pixel the mean of its 3 x 3 sub-pixels of the full-size render
+    (NumPy block means of the fixture's images; the nearest depth), the pixel's area integrated."""
+    s, h, w = 3, H // 3, W // 3
+    rcfg = render.RenderConfig(height=h, width=w, depth=True, supersample=s)
+    mx = mjx.put_model(sc.model)
+    dx = jax.tree.map(lambda *x: jnp.stack(x), *[mjx.put_data(sc.model, d) for d in sc.datas])
+    images, depths = jax.jit(jax.vmap(lambda d: render.render_pairs(rcfg, mx, d, sc.rgba, 0.0, sc.index.cameras)))(dx)
+    assert images.shape == (2, 3, h, 2 * w, 3) and images.dtype == jnp.uint8
+    fine = sc.images.astype(float).reshape(2, 3, h, s, 2 * w, s, 3).mean((3, 5))  # (B, P, h, 2w, 3)
+    np.testing.assert_allclose(np.asarray(images, float), fine, atol=1.0)  # the fine images were rounded first
+    np.testing.assert_array_equal(np.asarray(depths), sc.depths.reshape(2, 3, h, s, 2 * w, s).min((3, 5)))
+    assert (fine % 1 != 0).any()  # blended pixels exist: partial coverage shows
+    with pytest.raises(ValueError, match=r"supersample=0: allowed an int in \[1, 8\]"):
+        render.RenderConfig(supersample=0)

@@ -35,7 +35,7 @@ def main():
     bad = [f for f in args.f if not 0 <= f < act_cfg.chunk]
     if bad:
         p.error(f"--f {bad}: allowed [0, {act_cfg.chunk}) (the policy's chunk)")
-    sys = env.make(env.EnvConfig(task=args.task, image_hw=act_cfg.env_image_hw))
+    sys = env.make(env.EnvConfig(task=args.task, **act_cfg.env_images))
     lanes = [(v, f, e) for v in args.variants for f in args.f for e in range(args.episodes)]
     fs = np.array([[f, 0 if v == "grip_now" else f] for v, f, _ in lanes])
     keys = sweep.episode_keys(args.seed, np.array([e for *_, e in lanes]))

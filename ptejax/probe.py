@@ -1,0 +1,112 @@
+"""How precisely can a CNN locate the block at rest from our cameras? A perception probe.
+
+A camera policy must place its grasp within ~5 mm (docs/results.md). Before training a whole policy
+to find out whether the images even hold that precision, this probe renders fresh single-block resets
+(the block at rest, the arms at home: the moment the first chunk is decided), trains a small CNN
+regressor from the three stereo pairs to the block's (x, y), and reports its held-out error. Compare
+image sizes and supersampling (render.RenderConfig.supersample) at the same budget.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ptejax import act, backbone, env, optim
+from ptejax.layers import dense, dense_spec, materialize
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeConfig:
+    """The regressor (the policy's cnn layout, thinner) and its training."""
+
+    cnn_channels: tuple = (16, 32, 32, 32)
+    steps: int = 1500
+    batch: int = 32
+    lr: float = 1e-3
+
+
+def parse_setting(text: str) -> tuple:
+    """'64x48:4' (per-eye W x H, supersampling) -> ((H, W), 4); '64x48' -> ((48, 64), 1)."""
+    try:
+        size, s = text.split(":") if ":" in text else (text, "1")
+        w, h = (int(v) for v in size.lower().split("x"))
+        return env.EnvConfig(image_hw=(h, w), image_supersample=int(s)).image_hw, int(s)  # checked there
+    except ValueError as e:
+        raise ValueError(f"setting {text!r}: expected WxH or WxH:S with W, H >= 4 and S in [1, 8], e.g. 64x48:4 "
+                         f"({e})") from None
+
+
+def frames(sys: env.Sys, keys: jax.Array, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Reset images (B, 3, H, 2W, 3) uint8 and block xy (B, 2) of episodes keys (B, 2); condition i % 4."""
+    one = jax.jit(jax.vmap(lambda k, c: (lambda o: (o["images"], o["state"][:2]))(env.reset(sys, k, c).obs)))
+    out = [one(keys[i:i + batch], jnp.arange(i, i + len(keys[i:i + batch])) % 4) for i in range(0, len(keys), batch)]
+    return np.concatenate([np.asarray(o[0]) for o in out]), np.concatenate([np.asarray(o[1]) for o in out])
+
+
+def head_px_per_5mm(height: int, xy: np.ndarray) -> np.ndarray:
+    """Pixels that a 5 mm move of the block along x spans in the left head camera at per-eye `height` (pinhole)."""
+    import mujoco
+
+    from ptejax import scene
+    m = scene.build(1)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    cam = m.camera("head_l").id
+    f = (height / 2) / np.tan(np.deg2rad(m.cam_fovy[cam]) / 2)
+    rot, pos = d.cam_xmat[cam].reshape(3, 3), d.cam_xpos[cam]
+
+    def pixel(p):  # (N, 3) world -> (N, 2) image plane (row, column)
+        c = (p - pos) @ rot  # camera frame: x right, y up, -z forward
+        return f * c[:, [1, 0]] / -c[:, 2:3]
+    p = np.concatenate([xy, np.full((len(xy), 1), 0.0125)], 1)  # the block's centre height
+    return np.linalg.norm(pixel(p + [0.005, 0, 0]) - pixel(p), axis=1)
+
+
+def model_config(pcfg: ProbeConfig, image_hw) -> act.ACTConfig:
+    """The backbone's settings as an ACTConfig (backbone.apply reads them)."""
+    return act.preset("small", image_hw=tuple(image_hw), cnn_channels=pcfg.cnn_channels)
+
+
+def init(key, cfg: act.ACTConfig) -> dict:
+    """Backbone + one linear readout of the three pairs' flattened feature grids."""
+    h, w, c = backbone.feature_shape(cfg)
+    return materialize(key, {"backbone": backbone.spec(cfg), "out": dense_spec(3 * h * w * c, 2)})
+
+
+def apply(params, cfg: act.ACTConfig, images) -> jax.Array:
+    """(3, H, 2W, 3) uint8 -> normalised (x, y), (2,), for ONE example."""
+    f = backbone.apply(params["backbone"], act.prep_images(images, cfg), cfg)  # (3, h, w, C)
+    return dense(params["out"], f.reshape(-1), cfg, jnp.float32)
+
+
+def fit(key, pcfg: ProbeConfig, images: np.ndarray, xy: np.ndarray, held_images: np.ndarray, held_xy: np.ndarray) -> dict:
+    """Train on (images, xy), report the held-out error in mm and the loss curve."""
+    cfg = model_config(pcfg, (images.shape[2], images.shape[3] // 2))
+    mean, std = xy.mean(0), xy.std(0)
+    ocfg = optim.AdamWConfig(lr=pcfg.lr, warmup_steps=100, total_steps=pcfg.steps)
+    k_init, k_data = jax.random.split(key)
+    params = init(k_init, cfg)
+    state = optim.init(params)
+    imgs, target = jnp.asarray(images), jnp.asarray((xy - mean) / std)
+
+    @jax.jit
+    def step(params, state, k):
+        idx = jax.random.randint(k, (pcfg.batch,), 0, len(imgs))
+        loss_fn = lambda p: jnp.abs(jax.vmap(lambda x: apply(p, cfg, x))(imgs[idx]) - target[idx]).mean()
+        loss, grads = jax.value_and_grad(loss_fn)(params)
+        params, state = optim.update(grads, state, params, ocfg)
+        return params, state, loss
+
+    losses = []
+    for i in range(pcfg.steps):
+        params, state, loss = step(params, state, jax.random.fold_in(k_data, i))
+        losses.append(float(loss))
+    predict = jax.jit(jax.vmap(lambda x: apply(params, cfg, x)))
+    pred = np.concatenate([np.asarray(predict(jnp.asarray(held_images[i:i + 64]))) for i in range(0, len(held_images), 64)])
+    err = np.linalg.norm(pred * std + mean - held_xy, axis=1) * 1000.0  # (N,) mm
+    prior = np.linalg.norm(mean - held_xy, axis=1) * 1000.0  # a probe that sees nothing
+    return {"held_mm": {"mean": float(err.mean()), "median": float(np.median(err)), "p90": float(np.percentile(err, 90)),
+                        "within_5mm": float((err < 5).mean())},
+            "prior_mm_mean": float(prior.mean()), "loss": losses}

@@ -1,0 +1,62 @@
+"""How precisely do our cameras show the block at rest? A CNN probe per image setting (ptejax/probe.py).
+
+    python tools/perception_probe.py --settings 64x48:1 64x48:4 128x96:1 --out runs/probe
+
+Each setting is per-eye W x H and the supersampling (rays per pixel side, averaged). Every setting
+renders the same fresh single-block resets (keys from --seed; conditions in turn), trains the same
+probe on --resets of them for --steps and reports its error on --held others (mm), beside the error
+of a probe that sees nothing (the training mean). Writes probe.json and probe.csv.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+
+from ptejax import cli, env, io, probe
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--settings", nargs="+", default=["64x48:1", "64x48:4"])
+    p.add_argument("--resets", type=int, default=1024, help="training resets")
+    p.add_argument("--held", type=int, default=256, help="held-out resets")
+    p.add_argument("--steps", type=int, default=probe.ProbeConfig.steps)
+    p.add_argument("--batch", type=int, default=probe.ProbeConfig.batch)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/probe")
+    args = p.parse_args()
+    try:
+        settings = [probe.parse_setting(s) for s in args.settings]
+        pcfg = probe.ProbeConfig(steps=args.steps, batch=args.batch)
+    except ValueError as e:
+        p.error(str(e))
+    if args.resets < args.batch or args.held < 1:
+        p.error(f"--resets {args.resets} / --held {args.held}: need resets >= batch ({args.batch}) and held >= 1")
+    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.resets + args.held)
+    rows = []
+    for text, (hw, s) in zip(args.settings, settings):
+        t0 = time.time()
+        sys = env.make(env.EnvConfig(task="single", image_hw=hw, image_supersample=s))
+        images, xy = probe.frames(sys, keys)
+        t_render = time.time() - t0
+        res = probe.fit(jax.random.PRNGKey(args.seed + 1), pcfg, images[:args.resets], xy[:args.resets],
+                        images[args.resets:], xy[args.resets:])
+        row = {"setting": text, "height": hw[0], "width": hw[1], "supersample": s, **{f"held_{k}": v for k, v in
+               res["held_mm"].items()}, "prior_mm_mean": res["prior_mm_mean"], "final_loss": res["loss"][-1],
+               "render_s": round(t_render, 1), "train_s": round(time.time() - t0 - t_render, 1)}
+        row["head_px_per_5mm"] = float(probe.head_px_per_5mm(hw[0], xy[args.resets:]).mean())
+        rows.append(row)
+        print(f"{text:>10s}: held-out {row['held_mean']:6.1f} mm mean, {row['held_median']:6.1f} median, "
+              f"{100 * row['held_within_5mm']:5.1f} % within 5 mm (a blind probe: {row['prior_mm_mean']:.0f} mm); "
+              f"render {row['render_s']} s, train {row['train_s']} s", flush=True)
+    out = Path(args.out)
+    io.write_json(out / "probe.json", {"config": vars(args), "probe": probe.ProbeConfig(steps=args.steps,
+                  batch=args.batch).__dict__, "rows": rows})
+    io.write_csv(out / "probe.csv", rows)
+
+
+if __name__ == "__main__":
+    cli.run(main)
