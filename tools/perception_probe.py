@@ -36,7 +36,7 @@ def main():
     if args.resets < args.batch or args.held < 1:
         p.error(f"--resets {args.resets} / --held {args.held}: need resets >= batch ({args.batch}) and held >= 1")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.resets + args.held)
-    rows = []
+    rows, curves = [], {}
     for text, (hw, s) in zip(args.settings, settings):
         t0 = time.time()
         sys = env.make(env.EnvConfig(task="single", image_hw=hw, image_supersample=s))
@@ -49,12 +49,13 @@ def main():
                "render_s": round(t_render, 1), "train_s": round(time.time() - t0 - t_render, 1)}
         row["head_px_per_5mm"] = float(probe.head_px_per_5mm(hw[0], xy[args.resets:]).mean())
         rows.append(row)
+        curves[text] = res["loss"][::50]  # the training loss (normalised L1), every 50th step
         print(f"{text:>10s}: held-out {row['held_mean']:6.1f} mm mean, {row['held_median']:6.1f} median, "
               f"{100 * row['held_within_5mm']:5.1f} % within 5 mm (a blind probe: {row['prior_mm_mean']:.0f} mm); "
               f"render {row['render_s']} s, train {row['train_s']} s", flush=True)
     out = Path(args.out)
     io.write_json(out / "probe.json", {"config": vars(args), "probe": probe.ProbeConfig(steps=args.steps,
-                  batch=args.batch).__dict__, "rows": rows})
+                  batch=args.batch).__dict__, "rows": rows, "loss_every_50": curves})
     io.write_csv(out / "probe.csv", rows)
 
 
