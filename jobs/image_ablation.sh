@@ -12,6 +12,8 @@
 #   SIZE=128x96 COLLECT_S=300 VARIANTS="aux:--aux-state,1 aux5:--aux-state,1,--cnn-channels,16,32,64,64,64" \
 #     bash jobs/image_ablation.sh          (twice the resolution per eye; a fifth stage keeps today's token count)
 #   SS=4 VARIANTS="aux:--aux-state,1" bash jobs/image_ablation.sh   (4 x 4 rays a pixel, averaged: the same images' size)
+#   DEMOS=1000 COLLECT_S=300 VARIANTS="aux:--aux-state,1 aux10:--aux-state,10" bash jobs/image_ablation.sh
+#                                        (more layouts, a stronger localising signal: the perception probe's levers)
 #   DEMOS=4 STEPS=4 BATCH=8 NPC=2 PRESET=tiny TRAIN_S=300 EVAL_EVERY=2 EVAL_EPISODES=4 EPISODES=4 HELD=4 \
 #     DEADLINE=1500 OUT=/tmp/ia R=/tmp/ia/r bash jobs/image_ablation.sh                       (CPU check)
 # Back in $OUT: log.txt, results.tgz (per variant: loss.csv, eval.csv, config.json, heldout.json (best checkpoint),
