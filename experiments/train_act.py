@@ -59,6 +59,8 @@ def parse(argv=None):
     p.add_argument("--overwrite", action="store_true", help="start afresh over a run already in OUT")
     p.add_argument("--init-from", default=None,
                    help="warm start: params (and normalisation) from a saved policy of the same model; fresh optimiser")
+    p.add_argument("--init-backbone", default=None, metavar="PROBE",
+                   help="start the image backbone from a perception probe of this layout (tools/perception_probe.py --save)")
     p.add_argument("--bf16", action="store_true", help="bfloat16 matmul/conv operands (and, --step new, activations)")
     p.add_argument("--step", choices=act.STEPS, default="new", help="the fast train step or the original one")
     p.add_argument("--steps-per-call", type=int, default=1, help="optimiser steps per jitted call (a lax.scan)")
@@ -177,7 +179,7 @@ def main(argv=None):
     say(f"data: {ds.lengths.size} episodes, {ds.lengths.sum()} steps; "
           f"{len(jax.local_devices())} device(s): {jax.local_devices()[0].device_kind}")
     return train.fit(ds, cfg, ocfg, tcfg, args.out, resume=args.resume, stop_at=args.stop_at, eval_fn=eval_fn,
-                     progress=not args.no_progress, init_from=args.init_from,
+                     progress=not args.no_progress, init_from=args.init_from, init_backbone=args.init_backbone,
                      max_seconds=None if args.max_seconds is None else args.max_seconds - (time.time() - t0),
                      overwrite=args.overwrite)
 

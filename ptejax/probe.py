@@ -5,6 +5,10 @@ to find out whether the images even hold that precision, this probe renders fres
 (the block at rest, the arms at home: the moment the first chunk is decided), trains a small CNN
 regressor from the three stereo pairs to the block's (x, y), and reports its held-out error. Compare
 image sizes and supersampling (render.RenderConfig.supersample) at the same budget.
+
+A probe with a policy preset's layout (ProbeConfig(preset=..., cnn_channels=None)) is also a pretrained
+image backbone: `save` it, and `backbone_params` hands its backbone to a policy of that layout
+(train_act.py --init-backbone), whose training then starts from features that already locate the block.
 """
 
 import dataclasses
@@ -13,15 +17,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, backbone, env, optim
+from ptejax import act, backbone, checkpoint, env, optim
 from ptejax.layers import dense, dense_spec, materialize
 
 
 @dataclasses.dataclass(frozen=True)
 class ProbeConfig:
-    """The regressor (the policy's cnn layout, thinner) and its training."""
+    """The regressor (a policy preset's cnn layout, by default thinner) and its training."""
 
-    cnn_channels: tuple = (16, 32, 32, 32)
+    cnn_channels: tuple | None = (16, 32, 32, 32)  # None: the preset's own (a backbone that policy can start from)
+    preset: str = "small"
     steps: int = 1500
     batch: int = 32
     lr: float = 1e-3
@@ -64,9 +69,10 @@ def head_px_per_5mm(height: int, xy: np.ndarray) -> np.ndarray:
     return np.linalg.norm(pixel(p + [0.005, 0, 0]) - pixel(p), axis=1)
 
 
-def model_config(pcfg: ProbeConfig, image_hw) -> act.ACTConfig:
+def model_config(pcfg: ProbeConfig, image_hw, supersample: int = 1) -> act.ACTConfig:
     """The backbone's settings as an ACTConfig (backbone.apply reads them)."""
-    return act.preset("small", image_hw=tuple(image_hw), cnn_channels=pcfg.cnn_channels)
+    thin = {} if pcfg.cnn_channels is None else {"cnn_channels": tuple(pcfg.cnn_channels)}
+    return act.preset(pcfg.preset, image_hw=tuple(image_hw), image_supersample=supersample, **thin)
 
 
 def init(key, cfg: act.ACTConfig) -> dict:
@@ -81,9 +87,10 @@ def apply(params, cfg: act.ACTConfig, images) -> jax.Array:
     return dense(params["out"], f.reshape(-1), cfg, jnp.float32)
 
 
-def fit(key, pcfg: ProbeConfig, images: np.ndarray, xy: np.ndarray, held_images: np.ndarray, held_xy: np.ndarray) -> dict:
-    """Train on (images, xy), report the held-out error in mm and the loss curve."""
-    cfg = model_config(pcfg, (images.shape[2], images.shape[3] // 2))
+def fit(key, pcfg: ProbeConfig, images: np.ndarray, xy: np.ndarray, held_images: np.ndarray, held_xy: np.ndarray,
+        supersample: int = 1) -> dict:
+    """Train on (images, xy), report the held-out error in mm, the loss curve, the params and their cfg."""
+    cfg = model_config(pcfg, (images.shape[2], images.shape[3] // 2), supersample)
     mean, std = xy.mean(0), xy.std(0)
     ocfg = optim.AdamWConfig(lr=pcfg.lr, warmup_steps=100, total_steps=pcfg.steps)
     k_init, k_data = jax.random.split(key)
@@ -109,4 +116,28 @@ def fit(key, pcfg: ProbeConfig, images: np.ndarray, xy: np.ndarray, held_images:
     prior = np.linalg.norm(mean - held_xy, axis=1) * 1000.0  # a probe that sees nothing
     return {"held_mm": {"mean": float(err.mean()), "median": float(np.median(err)), "p90": float(np.percentile(err, 90)),
                         "within_5mm": float((err < 5).mean())},
-            "prior_mm_mean": float(prior.mean()), "loss": losses}
+            "prior_mm_mean": float(prior.mean()), "loss": losses, "params": jax.device_get(params), "cfg": cfg}
+
+
+LAYOUT = ("backbone", "cnn_channels", "gn_groups", "resnet_width", "image_hw", "image_supersample")  # what must match
+
+
+def save(path, res: dict):
+    """Write a fitted probe (fit's result) as a checkpoint: its params, layout and held-out error."""
+    layout = {k: v for k, v in res["cfg"].to_dict().items() if k in LAYOUT}
+    checkpoint.save(path, {"params": res["params"]}, {"kind": "perception_probe", "layout": layout,
+                                                       "held_mm": res["held_mm"]})
+
+
+def backbone_params(path, cfg: act.ACTConfig) -> dict:
+    """The image backbone of a saved probe, for a model `cfg` of the same layout (CheckpointError otherwise)."""
+    flat, meta = checkpoint.read(path)
+    if meta.get("kind") != "perception_probe":
+        raise checkpoint.CheckpointError(f"{path}: not a perception probe (kind {meta.get('kind')!r})")
+    want = {k: list(v) if isinstance(v, tuple) else v for k, v in cfg.to_dict().items() if k in LAYOUT}  # as JSON
+    got = meta.get("layout", {})
+    diff = [f"{k}: probe {got.get(k)!r}, model {v!r}" for k, v in want.items() if got.get(k) != v]
+    if diff:  # conv kernels fit any image size: the shapes alone would not catch another resolution
+        raise checkpoint.CheckpointError(f"{path}: the probe's image layout is not this model's: " + "; ".join(diff))
+    like = {"params": {"backbone": jax.eval_shape(lambda: act.init(jax.random.PRNGKey(0), cfg))["backbone"]}}
+    return jax.tree.map(jnp.asarray, checkpoint.build(flat, like, path, strict=False)["params"]["backbone"])

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ptejax import act, augment, checkpoint, data, distributed, io, optim, policy, runlog
+from ptejax import act, augment, checkpoint, data, distributed, io, optim, policy, probe, runlog
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
@@ -209,6 +209,24 @@ def sigterm_raises():
         signal.signal(signal.SIGTERM, previous)
 
 
+def start_params(key, cfg, ds, init_from=None, init_backbone=None, log=print) -> tuple:
+    """(params a fresh run starts from, or None for act.init(key, cfg); ds with the normalisation to use).
+
+    init_from: a saved policy (a warm start; its normalisation too). init_backbone: a perception probe
+    whose image backbone replaces the fresh or warm one."""
+    warm = None
+    if init_from is not None:
+        warm, norm = policy.warm_start(init_from, cfg, jax.random.fold_in(key, 1))
+        if not cfg.use_state:  # the state is not an input: keep this data's stats (another task's size)
+            norm = {**norm, "state": ds.norm["state"]}
+        ds = dataclasses.replace(ds, norm=norm)
+        log(f"warm start: params and normalisation from {init_from}, fresh optimiser state")
+    if init_backbone is not None:
+        warm = {**(act.init(key, cfg) if warm is None else warm), "backbone": probe.backbone_params(init_backbone, cfg)}
+        log(f"image backbone from the perception probe {init_backbone}")
+    return warm, ds
+
+
 def start_state(out, cfg, ocfg, tcfg, ds, key, resume, log, warm=None, overwrite=False) -> TrainState:
     """Fresh state (with the params `warm` if given), or the checkpoint in `out` when resuming."""
     ckpt = Path(out) / policy.CKPT
@@ -244,7 +262,7 @@ class Best:
 
 
 def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=None, mesh=None,
-        progress=True, log=print, max_seconds=None, init_from=None, overwrite=False) -> TrainState:
+        progress=True, log=print, max_seconds=None, init_from=None, init_backbone=None, overwrite=False) -> TrainState:
     """Train on `ds`, writing out_dir/{config.json, loss.csv, loss.png, ckpt/, eval.csv, ckpt_best/}.
 
     Args:
@@ -259,6 +277,8 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
       init_from: a saved policy (checkpoint or export) to start the params from (a warm start: fresh
         optimiser, schedule from step 0); the run then uses that policy's normalisation statistics,
         so the continued model sees its inputs scaled as before.
+      init_backbone: a saved perception probe (probe.save) of this model's image layout whose backbone
+        replaces the fresh (or warm) one: a pretrained image backbone.
     Raises:
       NonFiniteError: a non-finite loss or gradient norm (loss.csv shows it; ckpt/ holds the last finite state).
     """
@@ -274,13 +294,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     if cfg.use_images and 2 * tcfg.aug_shift >= min(cfg.image_hw):
         raise ValueError(f"aug_shift={tcfg.aug_shift}: must be below half the image size {cfg.image_hw}")
     k_init, k_train = jax.random.split(jax.random.PRNGKey(tcfg.seed))
-    warm = None
-    if init_from is not None:
-        warm, norm = policy.warm_start(init_from, cfg, jax.random.fold_in(k_init, 1))
-        if not cfg.use_state:  # the state is not an input: keep this data's stats (another task's size)
-            norm = {**norm, "state": ds.norm["state"]}
-        ds = dataclasses.replace(ds, norm=norm)
-        log(f"warm start: params and normalisation from {init_from}, fresh optimiser state")
+    warm, ds = start_params(k_init, cfg, ds, init_from, init_backbone, log)
     state = start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log, warm, overwrite)
     state = distributed.put_lanes(state, replicated(mesh))
     start, end = int(state.opt.step), min(tcfg.steps, stop_at or tcfg.steps)

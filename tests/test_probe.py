@@ -40,3 +40,34 @@ def test_head_camera_footprint_of_5mm():
     px = probe.head_px_per_5mm(48, xy)
     np.testing.assert_allclose(probe.head_px_per_5mm(480, xy), 10 * px, rtol=1e-6)
     assert px[0] > px[1] and 0.1 < px[1] < px[0] < 0.3  # a 6 cm block spans ~2 px at 48 x 64 per eye
+
+
+def test_a_saved_probe_starts_a_policy_backbone(tmp_path):
+    """probe.save -> train.start_params: the backbone is the probe's, every other leaf a fresh init's; misfits refused."""
+    import dataclasses
+
+    import jax
+
+    from ptejax import act, checkpoint, data, train
+    images, xy = squares(64, 0)
+    held, held_xy = squares(16, 1)
+    res = probe.fit(jax.random.PRNGKey(0), probe.ProbeConfig(preset="tiny", cnn_channels=None, steps=20, batch=16),
+                    images, xy, held, held_xy)
+    probe.save(tmp_path / "probe.npz", res)
+    cfg = act.preset("tiny", state_dim=7, image_hw=(16, 16))
+    eps, lengths, seeds = data.synthetic(2, t_max=10, state_dim=7, image_hw=(16, 16), seed=0)
+    ds = data.from_episodes(eps, lengths, seeds)
+    key = jax.random.PRNGKey(3)
+    params, same_ds = train.start_params(key, cfg, ds, init_backbone=tmp_path / "probe.npz", log=lambda *_: None)
+    fresh = act.init(key, cfg)
+    assert same_ds is ds and set(params) == set(fresh)
+    for k in fresh:
+        want = res["params"]["backbone"] if k == "backbone" else fresh[k]
+        for x, y in zip(jax.tree.leaves(params[k]), jax.tree.leaves(want)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    moved = jax.tree.leaves(jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
+                                         params["backbone"], fresh["backbone"]))
+    assert max(moved) > 0  # trained, not the fresh init by another name
+    for other in (dataclasses.replace(cfg, image_hw=(16, 24)), dataclasses.replace(cfg, cnn_channels=(8, 16, 32))):
+        with pytest.raises(checkpoint.CheckpointError, match="the probe's image layout is not this model's"):
+            probe.backbone_params(tmp_path / "probe.npz", other)

@@ -6,6 +6,11 @@ Each setting is per-eye W x H and the supersampling (rays per pixel side, averag
 renders the same fresh single-block resets (keys from --seed; conditions in turn), trains the same
 probe on --resets of them for --steps and reports its error on --held others (mm), beside the error
 of a probe that sees nothing (the training mean). Writes probe.json and probe.csv.
+
+A pretrained image backbone for a policy: with --like PRESET the probe takes that ACT preset's layout,
+and --save PATH (one setting) writes it for `train_act.py --init-backbone PATH`:
+
+    python tools/perception_probe.py --settings 64x48:1 --like small --resets 4096 --steps 6000 --save runs/probe_small.npz
 """
 from __future__ import annotations
 
@@ -15,7 +20,7 @@ from pathlib import Path
 
 import jax
 
-from ptejax import cli, env, io, probe
+from ptejax import act, cli, env, io, probe
 
 
 def main():
@@ -25,14 +30,21 @@ def main():
     p.add_argument("--held", type=int, default=256, help="held-out resets")
     p.add_argument("--steps", type=int, default=probe.ProbeConfig.steps)
     p.add_argument("--batch", type=int, default=probe.ProbeConfig.batch)
+    p.add_argument("--lr", type=float, default=probe.ProbeConfig.lr)
+    p.add_argument("--like", default=None, choices=sorted(act.PRESETS),
+                   help="the probe takes this ACT preset's cnn layout (default: a thinner one)")
+    p.add_argument("--save", default=None, metavar="PATH", help="write the trained probe (one setting only)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/probe")
     args = p.parse_args()
     try:
         settings = [probe.parse_setting(s) for s in args.settings]
-        pcfg = probe.ProbeConfig(steps=args.steps, batch=args.batch)
+        layout = {} if args.like is None else {"preset": args.like, "cnn_channels": None}
+        pcfg = probe.ProbeConfig(steps=args.steps, batch=args.batch, lr=args.lr, **layout)
     except ValueError as e:
         p.error(str(e))
+    if args.save and len(settings) != 1:
+        p.error(f"--save takes one setting, got {len(settings)}: {args.settings}")
     if args.resets < args.batch or args.held < 1:
         p.error(f"--resets {args.resets} / --held {args.held}: need resets >= batch ({args.batch}) and held >= 1")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.resets + args.held)
@@ -43,7 +55,9 @@ def main():
         images, xy = probe.frames(sys, keys)
         t_render = time.time() - t0
         res = probe.fit(jax.random.PRNGKey(args.seed + 1), pcfg, images[:args.resets], xy[:args.resets],
-                        images[args.resets:], xy[args.resets:])
+                        images[args.resets:], xy[args.resets:], supersample=s)
+        if args.save:
+            probe.save(args.save, res)
         row = {"setting": text, "height": hw[0], "width": hw[1], "supersample": s, **{f"held_{k}": v for k, v in
                res["held_mm"].items()}, "prior_mm_mean": res["prior_mm_mean"], "final_loss": res["loss"][-1],
                "render_s": round(t_render, 1), "train_s": round(time.time() - t0 - t_render, 1)}
@@ -54,8 +68,8 @@ def main():
               f"{100 * row['held_within_5mm']:5.1f} % within 5 mm (a blind probe: {row['prior_mm_mean']:.0f} mm); "
               f"render {row['render_s']} s, train {row['train_s']} s", flush=True)
     out = Path(args.out)
-    io.write_json(out / "probe.json", {"config": vars(args), "probe": probe.ProbeConfig(steps=args.steps,
-                  batch=args.batch).__dict__, "rows": rows, "loss_every_50": curves})
+    io.write_json(out / "probe.json", {"config": vars(args), "probe": pcfg.__dict__, "rows": rows,
+                                       "loss_every_50": curves})
     io.write_csv(out / "probe.csv", rows)
 
 
