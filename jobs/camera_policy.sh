@@ -4,9 +4,9 @@
 # their seed when RUN's data folder has none, training resumed from RUN (first leg: warm-started from
 # INIT, default the shipped assets/policy_image), stopped by TRAIN_DEADLINE. Then, for RUN's best
 # checkpoint by closed-loop success: Table 1 (basic condition, f = 0 5 10 15 20, EPISODES each) and f = 0
-# over all four conditions (ALL_EPISODES), side by side on the GPU.
+# over all four conditions (ALL_EPISODES), side by side on the GPU (0: skip).
 #   bash jobs/camera_policy.sh                                   # 1,000 demos (seed 0), warm start
-#   DEMOS=1000 INIT= TRAIN_DEADLINE=560 EPISODES=0 bash jobs/camera_policy.sh   # from scratch, training only
+#   DEMOS=1000 INIT= TRAIN_DEADLINE=560 EPISODES=0 ALL_EPISODES=0 bash jobs/camera_policy.sh   # from scratch, training only
 #   INIT= BACKBONE=assets/probe_small/probe.npz bash jobs/camera_policy.sh       # image backbone from a perception probe
 # The same command again continues the run (carry RUN back in if the machine changed: run.tgz).
 # Back in $OUT: what train_run.sh returns (run.tgz, best_f16.npz.partNN), log.txt, table1/, all0/.
@@ -21,11 +21,10 @@ PRESET=small TASK=single EPISODES=$DEMOS DSEED=$DSEED STEPS=$STEPS LR=$LR EVAL_E
   DATA=runs/demos_single_${DEMOS}_s$DSEED R=$R/train DEADLINE=$TRAIN_DEADLINE bash jobs/train_run.sh
 P=$RUN/ckpt_best; [ -f $P/ckpt.npz ] || P=$RUN/ckpt
 [ -f $P/ckpt.npz ] || { log "no checkpoint: stop"; exit 1; }
-[ $EPISODES -gt 0 ] || { log done; exit 0; }
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45  # two programs on one GPU
-run 200 python experiments/sweep_f.py --policy $P --f 0 5 10 15 20 --episodes $EPISODES --condition basic --videos 0 \
-    --full --out $OUT/table1 &
-run 200 python experiments/sweep_f.py --policy $P --f 0 --episodes $ALL_EPISODES --condition all --videos 0 --full \
-    --out $OUT/all0 &
+[ $EPISODES -gt 0 ] && run 200 python experiments/sweep_f.py --policy $P --f 0 5 10 15 20 --episodes $EPISODES \
+    --condition basic --videos 0 --full --out $OUT/table1 &
+[ $ALL_EPISODES -gt 0 ] && run 200 python experiments/sweep_f.py --policy $P --f 0 --episodes $ALL_EPISODES \
+    --condition all --videos 0 --full --out $OUT/all0 &
 wait
 log done
