@@ -116,7 +116,8 @@ def fit(key, pcfg: ProbeConfig, images: np.ndarray, xy: np.ndarray, held_images:
     prior = np.linalg.norm(mean - held_xy, axis=1) * 1000.0  # a probe that sees nothing
     return {"held_mm": {"mean": float(err.mean()), "median": float(np.median(err)), "p90": float(np.percentile(err, 90)),
                         "within_5mm": float((err < 5).mean())},
-            "prior_mm_mean": float(prior.mean()), "loss": losses, "params": jax.device_get(params), "cfg": cfg}
+            "prior_mm_mean": float(prior.mean()), "loss": losses, "params": jax.device_get(params), "cfg": cfg,
+            "xy_norm": {"mean": mean.tolist(), "std": std.tolist()}}
 
 
 LAYOUT = ("backbone", "cnn_channels", "gn_groups", "resnet_width", "image_hw", "image_supersample")  # what must match
@@ -126,7 +127,7 @@ def save(path, res: dict):
     """Write a fitted probe (fit's result) as a checkpoint: its params, layout and held-out error."""
     layout = {k: v for k, v in res["cfg"].to_dict().items() if k in LAYOUT}
     checkpoint.save(path, {"params": res["params"]}, {"kind": "perception_probe", "layout": layout,
-                                                       "held_mm": res["held_mm"]})
+                                                       "held_mm": res["held_mm"], "xy_norm": res["xy_norm"]})
 
 
 def backbone_params(path, cfg: act.ACTConfig) -> dict:
