@@ -110,9 +110,7 @@ def fit(key, pcfg: ProbeConfig, images: np.ndarray, xy: np.ndarray, held_images:
     for i in range(pcfg.steps):
         params, state, loss = step(params, state, jax.random.fold_in(k_data, i))
         losses.append(float(loss))
-    predict = jax.jit(jax.vmap(lambda x: apply(params, cfg, x)))
-    pred = np.concatenate([np.asarray(predict(jnp.asarray(held_images[i:i + 64]))) for i in range(0, len(held_images), 64)])
-    err = np.linalg.norm(pred * std + mean - held_xy, axis=1) * 1000.0  # (N,) mm
+    err = np.linalg.norm(predict(params, cfg, {"mean": mean, "std": std}, held_images) - held_xy, axis=1) * 1000.0  # (N,) mm
     prior = np.linalg.norm(mean - held_xy, axis=1) * 1000.0  # a probe that sees nothing
     return {"held_mm": {"mean": float(err.mean()), "median": float(np.median(err)), "p90": float(np.percentile(err, 90)),
                         "within_5mm": float((err < 5).mean())},
@@ -142,3 +140,23 @@ def backbone_params(path, cfg: act.ACTConfig) -> dict:
         raise checkpoint.CheckpointError(f"{path}: the probe's image layout is not this model's: " + "; ".join(diff))
     like = {"params": {"backbone": jax.eval_shape(lambda: act.init(jax.random.PRNGKey(0), cfg))["backbone"]}}
     return jax.tree.map(jnp.asarray, checkpoint.build(flat, like, path, strict=False)["params"]["backbone"])
+
+
+def load(path) -> tuple:
+    """(params, cfg, xy_norm) of a saved probe; xy_norm is None for a file saved without it."""
+    flat, meta = checkpoint.read(path)
+    if meta.get("kind") != "perception_probe":
+        raise checkpoint.CheckpointError(f"{path}: not a perception probe (kind {meta.get('kind')!r})")
+    layout = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["layout"].items()}
+    cfg = act.preset("small", **layout)  # the layout fields decide the backbone's shapes
+    h, w, c = backbone.feature_shape(cfg)
+    like = {"params": jax.eval_shape(lambda: materialize(jax.random.PRNGKey(0), {
+        "backbone": backbone.spec(cfg), "out": dense_spec(3 * h * w * c, 2)}))}
+    return checkpoint.build(flat, like, path)["params"], cfg, meta.get("xy_norm")
+
+
+def predict(params, cfg: act.ACTConfig, xy_norm: dict, images: np.ndarray, batch: int = 64) -> np.ndarray:
+    """The block's (x, y) in metres, (N, 2), that the probe reads off images (N, 3, H, 2W, 3) uint8."""
+    one = jax.jit(jax.vmap(lambda x: apply(params, cfg, x)))
+    out = np.concatenate([np.asarray(one(jnp.asarray(images[i:i + batch]))) for i in range(0, len(images), batch)])
+    return out * np.asarray(xy_norm["std"]) + np.asarray(xy_norm["mean"])

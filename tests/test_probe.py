@@ -68,6 +68,10 @@ def test_a_saved_probe_starts_a_policy_backbone(tmp_path):
     moved = jax.tree.leaves(jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
                                          params["backbone"], fresh["backbone"]))
     assert max(moved) > 0  # trained, not the fresh init by another name
+    params_back, cfg_back, norm = probe.load(tmp_path / "probe.npz")  # the readout too: it predicts as fit did
+    pred = probe.predict(params_back, cfg_back, norm, held)
+    err = np.linalg.norm(pred - held_xy, axis=1) * 1000.0
+    np.testing.assert_allclose(err.mean(), res["held_mm"]["mean"], rtol=1e-4)
     for other in (dataclasses.replace(cfg, image_hw=(16, 24)), dataclasses.replace(cfg, cnn_channels=(8, 16, 32))):
         with pytest.raises(checkpoint.CheckpointError, match="the probe's image layout is not this model's"):
             probe.backbone_params(tmp_path / "probe.npz", other)
