@@ -160,3 +160,18 @@ def predict(params, cfg: act.ACTConfig, xy_norm: dict, images: np.ndarray, batch
     one = jax.jit(jax.vmap(lambda x: apply(params, cfg, x)))
     out = np.concatenate([np.asarray(one(jnp.asarray(images[i:i + batch]))) for i in range(0, len(images), batch)])
     return out * np.asarray(xy_norm["std"]) + np.asarray(xy_norm["mean"])
+
+
+def demo_errors(params, cfg: act.ACTConfig, xy_norm: dict, ds) -> dict:
+    """The probe's error (mm) over a dataset's frames (data.Dataset with images and state): all of them,
+    those with the block still where it started (within 2 mm: the approach), and the rest (moved)."""
+    xy = ds.arrays["state"][:, :2]  # (N, 2) the first block's position
+    start = np.repeat(xy[ds.starts], ds.lengths, axis=0)  # (N, 2) its position at each episode's first step
+    err = np.linalg.norm(predict(params, cfg, xy_norm, ds.arrays["images"]) - xy, axis=1) * 1000.0
+    still = np.linalg.norm(xy - start, axis=1) < 0.002
+
+    def stats(e):
+        return {"frames": int(e.size), **({"mean": float(e.mean()), "median": float(np.median(e)),
+                                           "within_5mm": float((e < 5).mean())} if e.size else {})}
+    return {"all": stats(err), "block_still": stats(err[still]), "block_moved": stats(err[~still]),
+            "at_first_step": stats(err[ds.starts])}

@@ -72,6 +72,18 @@ def test_a_saved_probe_starts_a_policy_backbone(tmp_path):
     pred = probe.predict(params_back, cfg_back, norm, held)
     err = np.linalg.norm(pred - held_xy, axis=1) * 1000.0
     np.testing.assert_allclose(err.mean(), res["held_mm"]["mean"], rtol=1e-4)
+    # over demonstration frames: the block still for 3 of 5 steps, then moved 1 cm (two episodes)
+    eps, lengths, seeds = data.synthetic(2, t_max=5, state_dim=7, image_hw=(16, 16), seed=1)
+    eps["images"] = held[:10].reshape(2, 5, *held.shape[1:])
+    xy_t = np.repeat(held_xy[[0, 5]][:, None], 5, axis=1)  # (2, 5, 2) the block where episode 0's frame shows it
+    xy_t[:, 3:] += 0.01
+    eps["state"][..., :2] = xy_t
+    demo = probe.demo_errors(params_back, cfg_back, norm, data.from_episodes(eps, np.array([5, 5]), seeds))
+    assert (demo["all"]["frames"], demo["block_still"]["frames"], demo["block_moved"]["frames"],
+            demo["at_first_step"]["frames"]) == (10, 6, 4, 2)
+    want = np.linalg.norm(probe.predict(params_back, cfg_back, norm, held[:10]) - xy_t.reshape(10, 2), axis=1) * 1000
+    np.testing.assert_allclose(demo["all"]["mean"], want.mean(), rtol=1e-5)
+    np.testing.assert_allclose(demo["at_first_step"]["mean"], want[[0, 5]].mean(), rtol=1e-5)
     for other in (dataclasses.replace(cfg, image_hw=(16, 24)), dataclasses.replace(cfg, cnn_channels=(8, 16, 32))):
         with pytest.raises(checkpoint.CheckpointError, match="the probe's image layout is not this model's"):
             probe.backbone_params(tmp_path / "probe.npz", other)

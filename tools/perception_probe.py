@@ -11,6 +11,11 @@ A pretrained image backbone for a policy: with --like PRESET the probe takes tha
 and --save PATH (one setting) writes it for `train_act.py --init-backbone PATH`:
 
     python tools/perception_probe.py --settings 64x48:1 --like small --resets 4096 --steps 6000 --save runs/probe_small.npz
+
+A saved probe over a demonstration set's frames (error with the block still, as during the approach,
+and moved; the dataset's images must be the probe's size): writes OUT/demo_errors.json.
+
+    python tools/perception_probe.py --eval runs/probe_small.npz --demos runs/held --out runs/probe_eval
 """
 from __future__ import annotations
 
@@ -34,9 +39,13 @@ def main():
     p.add_argument("--like", default=None, choices=sorted(act.PRESETS),
                    help="the probe takes this ACT preset's cnn layout (default: a thinner one)")
     p.add_argument("--save", default=None, metavar="PATH", help="write the trained probe (one setting only)")
+    p.add_argument("--eval", default=None, metavar="PROBE", help="evaluate this saved probe on --demos instead")
+    p.add_argument("--demos", default=None, help="a dataset with images (with --eval)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/probe")
     args = p.parse_args()
+    if args.eval:
+        return evaluate(p, args)
     try:
         settings = [probe.parse_setting(s) for s in args.settings]
         layout = {} if args.like is None else {"preset": args.like, "cnn_channels": None}
@@ -71,6 +80,25 @@ def main():
     io.write_json(out / "probe.json", {"config": vars(args), "probe": pcfg.__dict__, "rows": rows,
                                        "loss_every_50": curves})
     io.write_csv(out / "probe.csv", rows)
+
+
+def evaluate(p, args):
+    """--eval: a saved probe's error over --demos' frames."""
+    from ptejax import data
+    if not args.demos:
+        p.error("--eval needs --demos DIR (a dataset with images)")
+    params, cfg, norm = probe.load(args.eval)
+    if norm is None:
+        p.error(f"--eval {args.eval}: saved without its readout's normalisation (xy_norm); retrain it")
+    ds = data.load(args.demos, keys=["state", "images"])
+    if tuple(ds.arrays["images"].shape[2:4]) != (cfg.image_hw[0], 2 * cfg.image_hw[1]):
+        p.error(f"--demos {args.demos}: images {ds.arrays['images'].shape[2:4]}, the probe's are "
+                f"{cfg.image_hw[0]} x {2 * cfg.image_hw[1]} (H x 2W)")
+    res = probe.demo_errors(params, cfg, norm, ds)
+    io.write_json(Path(args.out) / "demo_errors.json", {"config": vars(args), **res})
+    for k, v in res.items():
+        print(f"{k:>14s}: {v['frames']:5d} frames" + (f", {v['mean']:6.1f} mm mean, {v['median']:6.1f} median, "
+              f"{100 * v['within_5mm']:5.1f} % within 5 mm" if v["frames"] else ""))
 
 
 if __name__ == "__main__":
