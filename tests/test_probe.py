@@ -87,3 +87,18 @@ def test_a_saved_probe_starts_a_policy_backbone(tmp_path):
     for other in (dataclasses.replace(cfg, image_hw=(16, 24)), dataclasses.replace(cfg, cnn_channels=(8, 16, 32))):
         with pytest.raises(checkpoint.CheckpointError, match="the probe's image layout is not this model's"):
             probe.backbone_params(tmp_path / "probe.npz", other)
+
+
+def test_shipped_probe_fits_the_small_camera_policy():
+    """assets/probe_small starts a small 48 x 64 policy's backbone and is refused for another resolution."""
+    from pathlib import Path
+
+    from ptejax import act, checkpoint
+    path = Path(__file__).resolve().parents[1] / "assets" / "probe_small" / "probe.npz"
+    cfg = act.preset("small", state_dim=7, image_hw=(48, 64))
+    params = probe.backbone_params(path, cfg)
+    assert params.keys() == act.init(__import__("jax").random.PRNGKey(0), cfg)["backbone"].keys()
+    _, _, norm = probe.load(path)
+    assert norm is not None and len(norm["mean"]) == 2
+    with pytest.raises(checkpoint.CheckpointError, match="image_hw"):
+        probe.backbone_params(path, act.preset("small", state_dim=7, image_hw=(96, 128)))
