@@ -167,7 +167,7 @@ def main(argv=None):
                                             args.eval_seconds)
     except ValueError as e:
         parser.error(str(e))
-    keys = ["pose", "state", "action"] + (["images"] if cfg.use_images else [])
+    keys = ["pose", "state", "action"] + (["images"] if cfg.reads_images else [])
     ds = data.load(args.data, keys=keys)
     shapes = jax.eval_shape(lambda: act.init(jax.random.PRNGKey(0), cfg))
     decay = [x.size for x in jax.tree.leaves(shapes) if optim.decays(x)]

@@ -123,8 +123,8 @@ def parse():
 
 def check_policy(path: str, act_cfg) -> None:
     """Refuse a policy that reads the privileged state or no images."""
-    if not act_cfg.use_images or act_cfg.use_state:
-        raise SystemExit(f"{path}: use_images={act_cfg.use_images}, use_state={act_cfg.use_state}. "
+    if not act_cfg.reads_images or act_cfg.reads_state:
+        raise SystemExit(f"{path}: reads images {act_cfg.reads_images}, reads the privileged state {act_cfg.reads_state}. "
                          "Unseen colours test what a policy reads from its cameras; one that reads the privileged "
                          "state (its is_blue flag) cannot be asked. Train one with train_act.py --images --no-state.")
 

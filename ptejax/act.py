@@ -27,6 +27,7 @@ layers. `runtime("old" | "new", bf16)` gives the two steps the benchmark compare
 """
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -56,6 +57,10 @@ class ACTConfig:
     # encoder's output (the latent token's). Training only; for policies that do not read the state, it
     # makes the image features carry where the blocks are. The head is not used at inference.
     aux_state_weight: float = 0.0
+    # True: the state tokens read the image state estimator's reading of each observation step's images
+    # (params["estimator"], ptejax/estimator.py), never the simulator's: a perceive-then-act camera policy.
+    # The images reach the transformer as tokens only if use_images too.
+    state_from_images: bool = False
     image_hw: tuple = (48, 64)  # (H, W) of ONE eye; a stereo pair is (H, 2W)
     image_supersample: int = 1  # how the env renders them: rays per pixel side (env.EnvConfig; the data's)
     chunk: int = 25
@@ -101,6 +106,8 @@ class ACTConfig:
             raise ValueError(f"image_supersample={self.image_supersample!r}: expected an int >= 1")
         if not self.aux_state_weight >= 0:
             raise ValueError(f"aux_state_weight={self.aux_state_weight}: expected a finite number >= 0")
+        if self.state_from_images and not self.use_state:
+            raise ValueError("state_from_images=True needs use_state=True (the estimate feeds the state tokens)")
         f = self.state_block_features
         if f < 0 or (f and self.state_dim <= f):
             raise ValueError(f"state_block_features={f}: expected 0 (one state token) or a block size below "
@@ -116,10 +123,20 @@ class ACTConfig:
         return 1 if not f else self.state_dim // f + int(self.state_dim % f > 0)
 
     @property
+    def reads_state(self) -> bool:
+        """Whether the policy reads the simulator's privileged state (obs["state"])."""
+        return self.use_state and not self.state_from_images
+
+    @property
+    def reads_images(self) -> bool:
+        """Whether the policy reads the cameras (as tokens, through the state estimator, or both)."""
+        return self.use_images or self.state_from_images
+
+    @property
     def env_images(self) -> dict:
         """The env.EnvConfig fields that render what this policy reads (image_hw None: it reads no images)."""
-        return {"image_hw": tuple(self.image_hw) if self.use_images else None,
-                "image_supersample": self.image_supersample if self.use_images else 1}
+        return {"image_hw": tuple(self.image_hw) if self.reads_images else None,
+                "image_supersample": self.image_supersample if self.reads_images else 1}
 
     @property
     def pair_hw(self) -> tuple:
@@ -225,6 +242,8 @@ def spec(cfg: ACTConfig) -> dict:
         p["img_proj"] = dense_spec(backbone.feature_shape(cfg)[-1], d)
     if cfg.aux_state_weight:
         p["aux_state_head"] = dense_spec(d, cfg.state_dim)
+    if cfg.state_from_images:
+        p["estimator"] = estimator_spec(cfg, cfg.state_dim)
     return p
 
 
@@ -262,6 +281,18 @@ def prep_images(images, cfg):
     return ((x - IMG_MEAN) / IMG_STD).astype(cfg.adt)
 
 
+def estimator_spec(cfg, out_dim: int) -> dict:
+    """The image state estimator: a backbone of cfg's layout and one linear readout of the three pairs' feature grids."""
+    h, w, c = backbone.feature_shape(cfg)
+    return {"backbone": backbone.spec(cfg), "out": dense_spec(CAMERAS * h * w * c, out_dim)}
+
+
+def estimate(p, cfg, images):
+    """(3, H, 2W, 3) images of ONE observation step -> the estimator's normalised reading (out_dim,)."""
+    f = backbone.apply(p["backbone"], prep_images(images, cfg), cfg)  # (3, h, w, C)
+    return dense(p["out"], f.reshape(-1), cfg, jnp.float32)
+
+
 def image_tokens(p, cfg, images):
     """(n_obs, 3, H, 2W, 3) images -> (n_obs * 3 * h * w, d) tokens."""
     x = prep_images(images, cfg).reshape(-1, *cfg.pair_hw, 3)  # (n_obs * 3, H, 2W, 3): one conv batch
@@ -286,7 +317,8 @@ def obs_tokens(p, cfg, obs, z):
     """The policy encoder's input: (T, d) tokens with positions added."""
     parts = [dense(p["latent_proj"], z, cfg)[None], dense(p["pose_proj"], obs["pose"], cfg)]
     if cfg.use_state:
-        parts.append(state_tokens(p, cfg, obs["state"]))
+        state = jax.vmap(lambda x: estimate(p["estimator"], cfg, x))(obs["images"]) if cfg.state_from_images else obs["state"]
+        parts.append(state_tokens(p, cfg, state))  # state: (n_obs, S)
     if cfg.use_images:
         parts.append(image_tokens(p, cfg, obs["images"]))
     return jnp.concatenate(parts) + p["pos"]
@@ -315,7 +347,8 @@ def apply(params, cfg: ACTConfig, obs, actions=None, mask=None, *, key=None, tra
 
     Args:
       obs: {"pose": (n_obs, 26), "state": (n_obs, S), "images": (n_obs, 3, H, 2W, 3) uint8};
-        pose/state normalised; only the parts the config uses are read.
+        pose/state normalised; only the parts the config uses are read (state_from_images: the
+        state is the estimator's reading of the images, obs["state"] is not read).
       actions: (k, 26) normalised target chunk for the CVAE encoder, or None (inference: z = 0).
       mask: (k,) bool is_pad, True where the chunk runs past the episode end (not attended).
       key: PRNG key for dropout and the latent sample; required when train=True.
@@ -341,9 +374,9 @@ def infer(params, cfg: ACTConfig, norm, obs_raw, z=None):
     """
     scale = lambda name: (obs_raw[name] - norm[name]["mean"]) / norm[name]["std"]
     obs = {"pose": scale("pose")}
-    if cfg.use_state:
+    if cfg.reads_state:
         obs["state"] = scale("state")
-    if cfg.use_images:
+    if cfg.reads_images:
         obs["images"] = obs_raw["images"]
     pred, _, _ = apply(params, cfg, obs, z=z)
     return pred * norm["action"]["std"] + norm["action"]["mean"]
@@ -367,6 +400,8 @@ def forward_flops(cfg: ACTConfig, train: bool = True) -> int:
     flops += 2 * cfg.chunk * d * cfg.action_dim
     if cfg.use_images:
         flops += cfg.n_obs * CAMERAS * backbone.flops(cfg) + 2 * img * backbone.feature_shape(cfg)[-1] * d
+    if cfg.state_from_images:
+        flops += cfg.n_obs * CAMERAS * (backbone.flops(cfg) + 2 * math.prod(backbone.feature_shape(cfg)) * cfg.state_dim)
     if train:
         flops += transformer_flops(cfg, cfg.chunk + 2, cfg.n_cvae)
         flops += 2 * (cfg.chunk + 1) * cfg.action_dim * d + 2 * d * 2 * cfg.latent

@@ -154,7 +154,7 @@ def policy_action(spec, params, norm, lane, ens, prev: dict, cur: dict):
 
 def run_policy(sim: Sim, spec, params, norm, lane, steps: int) -> dict:
     """`steps` closed-loop control steps, one at a time, the action brought to the host each step."""
-    if spec.act_cfg.use_images:
+    if spec.act_cfg.reads_images:
         raise ValueError("the C-simulator baseline renders no images: use a state policy (use_images=False)")
     pick = lambda o: rollout.policy_obs(o, spec.act_cfg)
     ens, prev, ok = executor.init(spec.act_cfg.chunk), pick(observe(sim)), True

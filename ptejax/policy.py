@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, checkpoint, data
+from ptejax import act, checkpoint, data, estimator
 
 CKPT = "ckpt/ckpt.npz"  # a run's latest checkpoint, relative to its folder
 BEST = "ckpt_best/ckpt.npz"  # its best checkpoint by closed-loop success
@@ -104,3 +104,32 @@ def warm_start(path, cfg, key=None) -> tuple:
         fresh = act.init(jax.random.PRNGKey(0) if key is None else key, cfg)
         params["aux_state_head"] = fresh["aux_state_head"]
     return params, norm
+
+
+def compose(state_policy, estimator_file, dst, half: bool = False) -> act.ACTConfig:
+    """Write a perceive-then-act camera policy: the policy at `state_policy` reading, at every step, the
+    state that the saved estimator (ptejax/estimator.py) reads off the images, never the simulator's.
+
+    The estimator's readout is refolded into the policy's state normalisation (exact); returns the config."""
+    src = resolve(state_policy)
+    flat, meta = checkpoint.read(src)
+    pcfg = model_config(meta, src)
+    if not pcfg.use_state or pcfg.state_from_images:
+        raise checkpoint.CheckpointError(f"{src}: not a state policy (use_state={pcfg.use_state}, "
+                                         f"state_from_images={pcfg.state_from_images}); nothing to feed an estimate")
+    eparams, ecfg, enorm, emeta = estimator.load(estimator_file)
+    layout = {k: getattr(ecfg, k) for k in estimator.LAYOUT}
+    diff = [f"{k}: estimator {v!r}, policy {getattr(pcfg, k)!r}" for k, v in layout.items()
+            if getattr(pcfg, k) != v and (k == "state_dim" or pcfg.use_images)]  # image tokens share the layout
+    if diff:
+        raise checkpoint.CheckpointError(f"{estimator_file} does not fit {src}: " + "; ".join(diff))
+    cfg = dataclasses.replace(pcfg, state_from_images=True, **layout)
+    params, _, norm = load(src)
+    tree = jax.device_get(params) | {"estimator": estimator.renormalised(eparams, enorm, jax.device_get(norm["state"]))}
+    if half:
+        tree = jax.tree.map(lambda v: v.astype(np.float16) if v.dtype == np.float32 else v, tree)
+    meta = {k: v for k, v in meta.items() if k not in checkpoint.OWN_KEYS}
+    meta = {**meta, "config": {**meta["config"], "model": cfg.to_dict()}, "params_dtype": "float16" if half else "float32",
+            "composed": {"state_policy": str(src), "estimator": str(estimator_file), "estimator_report": emeta.get("report", {})}}
+    checkpoint.save(dst, {"params": tree}, meta)
+    return cfg

@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, backbone, checkpoint, env, optim
-from ptejax.layers import dense, dense_spec, materialize
+from ptejax import act, checkpoint, env, optim
+from ptejax.layers import materialize
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,8 +44,10 @@ def parse_setting(text: str) -> tuple:
 
 
 def frames(sys: env.Sys, keys: jax.Array, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """Reset images (B, 3, H, 2W, 3) uint8 and block xy (B, 2) of episodes keys (B, 2); condition i % 4."""
-    one = jax.jit(jax.vmap(lambda k, c: (lambda o: (o["images"], o["state"][:2]))(env.reset(sys, k, c).obs)))
+    """Reset images (B, 3, H, 2W, 3) uint8 and privileged states (B, S) of episodes keys (B, 2); condition i % 4.
+
+    The first block's (x, y) is state[:, :2]."""
+    one = jax.jit(jax.vmap(lambda k, c: (lambda o: (o["images"], o["state"]))(env.reset(sys, k, c).obs)))
     out = [one(keys[i:i + batch], jnp.arange(i, i + len(keys[i:i + batch])) % 4) for i in range(0, len(keys), batch)]
     return np.concatenate([np.asarray(o[0]) for o in out]), np.concatenate([np.asarray(o[1]) for o in out])
 
@@ -76,15 +78,13 @@ def model_config(pcfg: ProbeConfig, image_hw, supersample: int = 1) -> act.ACTCo
 
 
 def init(key, cfg: act.ACTConfig) -> dict:
-    """Backbone + one linear readout of the three pairs' flattened feature grids."""
-    h, w, c = backbone.feature_shape(cfg)
-    return materialize(key, {"backbone": backbone.spec(cfg), "out": dense_spec(3 * h * w * c, 2)})
+    """The state estimator's model (act.estimator_spec) reading two numbers: the block's (x, y)."""
+    return materialize(key, act.estimator_spec(cfg, 2))
 
 
 def apply(params, cfg: act.ACTConfig, images) -> jax.Array:
     """(3, H, 2W, 3) uint8 -> normalised (x, y), (2,), for ONE example."""
-    f = backbone.apply(params["backbone"], act.prep_images(images, cfg), cfg)  # (3, h, w, C)
-    return dense(params["out"], f.reshape(-1), cfg, jnp.float32)
+    return act.estimate(params, cfg, images)
 
 
 def fit(key, pcfg: ProbeConfig, images: np.ndarray, xy: np.ndarray, held_images: np.ndarray, held_xy: np.ndarray,
@@ -149,9 +149,7 @@ def load(path) -> tuple:
         raise checkpoint.CheckpointError(f"{path}: not a perception probe (kind {meta.get('kind')!r})")
     layout = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["layout"].items()}
     cfg = act.preset("small", **layout)  # the layout fields decide the backbone's shapes
-    h, w, c = backbone.feature_shape(cfg)
-    like = {"params": jax.eval_shape(lambda: materialize(jax.random.PRNGKey(0), {
-        "backbone": backbone.spec(cfg), "out": dense_spec(3 * h * w * c, 2)}))}
+    like = {"params": jax.eval_shape(lambda: init(jax.random.PRNGKey(0), cfg))}
     return checkpoint.build(flat, like, path)["params"], cfg, meta.get("xy_norm")
 
 

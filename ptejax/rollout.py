@@ -88,14 +88,14 @@ class Carry:
 
 def policy_obs(obs: dict, act_cfg) -> dict:
     """Keep only what the policy reads (images stay uint8)."""
-    keys = ["pose"] + (["state"] if act_cfg.use_state else []) + (["images"] if act_cfg.use_images else [])
+    keys = ["pose"] + (["state"] if act_cfg.reads_state else []) + (["images"] if act_cfg.reads_images else [])
     return {k: obs[k] for k in keys}
 
 
 def perceive(obs: dict, act_cfg, bias: jax.Array) -> dict:
     """What the policy reads, with `bias` (N, 3) added to each block's position in the privileged state."""
     seen = policy_obs(obs, act_cfg)
-    if act_cfg.use_state:
+    if act_cfg.reads_state:
         n = bias.shape[0]
         blocks = jnp.asarray(seen["state"][:n * env.BLOCK_FEATURES]).reshape(n, env.BLOCK_FEATURES)
         blocks = blocks.at[:, :3].add(bias)
@@ -207,7 +207,7 @@ def _policy_episodes(sys, spec, params, norm, keys, conditions, lanes, starts, b
 def check_env(ecfg: env.EnvConfig, act_cfg) -> None:
     """One clear line unless the env renders the images the policy reads (size and supersampling)."""
     want, got = act_cfg.env_images, {"image_hw": ecfg.image_hw, "image_supersample": ecfg.image_supersample}
-    if act_cfg.use_images and want != got:
+    if act_cfg.reads_images and want != got:
         raise ValueError(f"the env renders {got}, but the policy reads {want}")
 
 

@@ -137,7 +137,7 @@ def run(sys: env.Sys, spec: rollout.PolicySpec, params, norm, settings, episodes
     per_lane = [s for s in settings for _ in range(episodes)] + [settings[0]] * pad
     lanes, keys = lane_batch(per_lane, spec.act_cfg.chunk), sweep.episode_keys(seed, ep)
     sigmas = np.array([s.get("sigma", 0.0) for s in per_lane])
-    if sigmas.any() and not spec.act_cfg.use_state:
+    if sigmas.any() and not spec.act_cfg.reads_state:
         raise ValueError(f"sigma={sigmas.max()}: a perception error needs a policy that reads the block state; "
                          "this one reads images only")
     biases = rollout.perception_bias(keys, sigmas, sys.cfg.n_blocks) if sigmas.any() else None

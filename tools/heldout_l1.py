@@ -70,7 +70,7 @@ def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int,
     (or, with first_seconds, on every episode's first seconds, every 0.1 s)."""
     params, cfg, norm = policy.load(path)
     aux = bool(cfg.aux_state_weight)  # a head that reads the state from the images: how well it sees
-    keys = ["pose", "action"] + (["images"] if cfg.use_images else []) + (["state"] if cfg.use_state or aux else [])
+    keys = ["pose", "action"] + (["images"] if cfg.reads_images else []) + (["state"] if cfg.use_state or aux else [])
     ds = data.load(data_dir, keys)
     dev = data.to_device(ds)
     dev["norm"] = norm  # the policy's normalisation, not the held-out set's

@@ -1,0 +1,102 @@
+"""Train the camera state estimator (ptejax/estimator.py) and put it in front of a state policy.
+
+    python experiments/train_estimator.py --data runs/demos_single --resets 4096 --steps 20000 \\
+        --out runs/estimator --compose assets/policy
+
+Trains on every frame of --data's demonstrations but the last --held episodes (plus --resets fresh
+single-block resets: more layouts for one render each), reports the estimate's errors on the held
+episodes (block position in mm with the block still, as during the approach, and moved; yaw; colour
+and flags), and writes OUT/estimator.npz, OUT/errors.json, OUT/loss.csv, OUT/config.json. With
+--compose POLICY it also writes OUT/policy/ckpt.npz: that state policy reading the estimate instead of
+the simulator's state (policy.compose; --half stores float16), a camera policy that sweep_f.py runs.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ptejax import act, cli, data, env, estimator, io, policy, probe
+
+
+def parse(argv=None):
+    """Command-line arguments."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="a demonstration dataset with images")
+    p.add_argument("--held", type=int, default=8, help="its last HELD episodes are held out")
+    p.add_argument("--resets", type=int, default=0, help="fresh resets added to the training frames")
+    p.add_argument("--like", default="small", choices=sorted(act.PRESETS), help="the backbone layout of this preset")
+    p.add_argument("--init-backbone", default=None, metavar="PROBE", help="start the backbone from a saved probe")
+    p.add_argument("--steps", type=int, default=estimator.EstimatorConfig.steps)
+    p.add_argument("--batch", type=int, default=estimator.EstimatorConfig.batch)
+    p.add_argument("--lr", type=float, default=estimator.EstimatorConfig.lr)
+    p.add_argument("--steps-per-call", type=int, default=estimator.EstimatorConfig.steps_per_call)
+    p.add_argument("--max-seconds", type=float, default=None, help="stop training after this wall time")
+    p.add_argument("--compose", default=None, metavar="POLICY", help="a state policy to feed the estimate")
+    p.add_argument("--half", action="store_true", help="the composed policy in float16")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/estimator")
+    args = p.parse_args(argv)
+    try:
+        ecfg = estimator.EstimatorConfig(steps=args.steps, batch=args.batch, lr=args.lr,
+                                         steps_per_call=args.steps_per_call)
+    except ValueError as e:
+        p.error(str(e))
+    if args.held < 1 or args.resets < 0:
+        p.error(f"--held {args.held} / --resets {args.resets}: need held >= 1 and resets >= 0")
+    return args, ecfg
+
+
+def main(argv=None):
+    args, ecfg = parse(argv)
+    t0 = time.time()
+    deadline = None if args.max_seconds is None else t0 + args.max_seconds
+    ds = data.load(args.data, keys=["state", "images"])
+    m = ds.manifest["config"]
+    if len(ds.lengths) <= args.held:
+        raise ValueError(f"--held {args.held}: the dataset has only {len(ds.lengths)} episodes")
+    hw, ss = tuple(m["image_hw"]), int(m.get("image_supersample", 1))
+    n_blocks = (m["state_dim"] - 2) // env.BLOCK_FEATURES
+    cfg = act.preset(args.like, image_hw=hw, image_supersample=ss, state_dim=m["state_dim"])
+    cut = int(ds.starts[-args.held])  # the held episodes' first frame
+    images, state = ds.arrays["images"][:cut], ds.arrays["state"][:cut]
+    if args.resets:
+        if n_blocks != 1:
+            raise ValueError(f"--resets: single-block data only (this dataset has {n_blocks} blocks)")
+        sys = env.make(env.EnvConfig(task="single", image_hw=hw, image_supersample=ss))
+        r_img, r_state = probe.frames(sys, jax.random.split(jax.random.PRNGKey(args.seed + 1), args.resets), batch=256)
+        images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
+    print(f"{len(images)} training frames ({cut} of {len(ds.lengths) - args.held} episodes, {args.resets} resets), "
+          f"{len(ds.arrays['state']) - cut} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
+    norm = estimator.state_norm(state)
+    init = None if args.init_backbone is None else {"backbone": probe.backbone_params(args.init_backbone, cfg)}
+    res = estimator.fit(jax.random.PRNGKey(args.seed), cfg, ecfg, images, state, norm,
+                        deadline=deadline, start=init)
+    t_done = time.time() - t0
+    held = slice(cut, None)
+    pred = estimator.predict(res["params"], cfg, norm, ds.arrays["images"][held])
+    errs = estimator.errors(pred, ds.arrays["state"][held], ds.starts[-args.held:] - cut, ds.lengths[-args.held:],
+                            n_blocks)
+    out = Path(args.out)
+    report = {"held_episodes": args.held, "train_frames": len(images), "steps": res["steps"], **errs}
+    estimator.save(out / "estimator.npz", res["params"], cfg, norm, report)
+    io.write_json(out / "errors.json", report)
+    io.write_csv(out / "loss.csv", [{"step": (i + 1) * ecfg.steps_per_call, "loss": v} for i, v in enumerate(res["loss"])])
+    io.write_json(out / "config.json", {"args": vars(args), "estimator": ecfg.__dict__, "model": cfg.to_dict(),
+                                        "elapsed_s": round(t_done, 1), "data_manifest_sha": ds.manifest.get("sha256")})
+    p = errs["position_mm"]
+    print(f"held-out: position {p['mean']:.1f} mm mean, {p['median']:.1f} median, {100 * p['within_5mm']:.0f} % within "
+          f"5 mm (block still {errs['position_mm_block_still'].get('mean', float('nan')):.1f} mm, moved "
+          f"{errs['position_mm_block_moved'].get('mean', float('nan')):.1f} mm); yaw {errs['yaw_deg_mean']:.1f} deg; "
+          f"colour {100 * errs['colour_accuracy']:.0f} %, flags {[round(100 * a) for a in errs['flag_accuracy']]} %; "
+          f"{res['steps']} steps, {t_done:.0f} s in all", flush=True)
+    if args.compose:
+        policy.compose(args.compose, out / "estimator.npz", out / "policy" / "ckpt.npz", half=args.half)
+        print(f"composed: {out / 'policy'} ({args.compose} reading the estimate)")
+
+
+if __name__ == "__main__":
+    cli.run(main)

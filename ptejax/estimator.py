@@ -1,0 +1,157 @@
+"""The camera state estimator: the privileged task state read off the cameras, for perceive-then-act policies.
+
+Camera policies trained end to end close their grippers centimetres beside the block: their features do
+not say where it is (docs/results.md). The perception probe showed the images hold it to ~2 mm given
+enough layouts. This module trains that reader on what a policy meets: every frame of the
+demonstrations (the block at rest with the arms approaching, in the gripper, in its box) and, for more
+layouts at little cost, fresh resets. It reads ONE observation step's three stereo pairs
+(3, H, 2W, 3) and returns the whole state a state policy reads (each block's position, yaw and colour,
+the swapped and lights-off flags; env.observe). `policy.compose` puts it in front of a state policy:
+act.ACTConfig(state_from_images=True) feeds that policy the estimate at every step, never the
+simulator's state. The model is act.estimator_spec / act.estimate (the probe's, with S outputs).
+"""
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ptejax import act, checkpoint, env, optim
+from ptejax.data import STD_FLOOR
+from ptejax.layers import materialize
+
+KIND = "state_estimator"
+LAYOUT = ("backbone", "cnn_channels", "gn_groups", "resnet_width", "image_hw", "image_supersample", "state_dim")
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorConfig:
+    """Training of the estimator (AdamW, warmup then cosine decay, L1 on the normalised state)."""
+
+    steps: int = 20000
+    batch: int = 128
+    lr: float = 1e-3
+    warmup: int = 500
+    steps_per_call: int = 50  # optimiser steps per dispatch (a lax.scan), so the host never waits
+
+    def __post_init__(self):
+        """One clear line per bad value."""
+        for name in ("steps", "batch", "steps_per_call"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ValueError(f"{name}={getattr(self, name)!r}: expected an int >= 1")
+        if not self.lr > 0:
+            raise ValueError(f"lr={self.lr}: expected a finite number > 0")
+
+
+def init(key, cfg: act.ACTConfig) -> dict:
+    """Fresh estimator params for a model layout `cfg` (its backbone fields and state_dim)."""
+    return materialize(key, act.estimator_spec(cfg, cfg.state_dim))
+
+
+def state_norm(state: np.ndarray) -> dict:
+    """{"mean", "std"} (S,) of raw states (N, S), the std floored as the datasets floor it."""
+    x = np.asarray(state, np.float64)
+    return {"mean": x.mean(0).astype(np.float32), "std": np.maximum(x.std(0), STD_FLOOR).astype(np.float32)}
+
+
+def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, state: np.ndarray, norm: dict,
+        deadline: float | None = None, start: dict | None = None, log=print, log_every: int = 1000) -> dict:
+    """Train on frames images (N, 3, H, 2W, 3) uint8 -> raw states (N, S); stop early at time `deadline`.
+    `start` replaces parts of the fresh params (e.g. {"backbone": a probe's}).
+
+    Returns {"params", "loss" (per call, the mean normalised L1), "steps" done}."""
+    if images.shape[0] != state.shape[0] or state.shape[1] != cfg.state_dim:
+        raise ValueError(f"images {images.shape} and states {state.shape}: expected (N, 3, H, 2W, 3) and (N, "
+                         f"{cfg.state_dim})")
+    ocfg = optim.AdamWConfig(lr=ecfg.lr, warmup_steps=ecfg.warmup, total_steps=ecfg.steps)
+    k_init, k_data = jax.random.split(key)
+    params = init(k_init, cfg) | (start or {})
+    opt = optim.init(params)
+    imgs = jnp.asarray(images)
+    target = jnp.asarray((state - norm["mean"]) / norm["std"], jnp.float32)  # (N, S)
+
+    def one(carry, k):
+        params, opt = carry
+        idx = jax.random.randint(k, (ecfg.batch,), 0, imgs.shape[0])
+        loss_fn = lambda p: jnp.abs(jax.vmap(lambda x: act.estimate(p, cfg, x))(imgs[idx]) - target[idx]).mean()
+        loss, grads = jax.value_and_grad(loss_fn)(params)
+        params, opt = optim.update(grads, opt, params, ocfg)
+        return (params, opt), loss
+
+    @jax.jit
+    def call(params, opt, k0):
+        (params, opt), losses = jax.lax.scan(one, (params, opt), jax.random.split(k0, ecfg.steps_per_call))
+        return params, opt, losses.mean()
+
+    losses, done, t0 = [], 0, time.time()
+    while done < ecfg.steps and (deadline is None or time.time() < deadline):
+        params, opt, loss = call(params, opt, jax.random.fold_in(k_data, done))
+        done += ecfg.steps_per_call
+        losses.append(float(loss))
+        if done % log_every < ecfg.steps_per_call:
+            log(f"estimator step {done}: loss {losses[-1]:.4f} ({time.time() - t0:.0f} s)")
+    return {"params": jax.device_get(params), "loss": losses, "steps": done}
+
+
+def predict(params, cfg: act.ACTConfig, norm: dict, images: np.ndarray, batch: int = 256) -> np.ndarray:
+    """Raw states (N, S) read off images (N, 3, H, 2W, 3) uint8."""
+    one = jax.jit(jax.vmap(lambda x: act.estimate(params, cfg, x)))
+    out = np.concatenate([np.asarray(one(jnp.asarray(images[i:i + batch]))) for i in range(0, len(images), batch)])
+    return out * np.asarray(norm["std"]) + np.asarray(norm["mean"])
+
+
+def errors(pred: np.ndarray, state: np.ndarray, starts: np.ndarray, lengths: np.ndarray, n_blocks: int) -> dict:
+    """How far estimates (N, S) are from the truth over episodes' frames: block position (mm; all, the first
+    block still where it started (within 2 mm) and moved, first steps), yaw (deg), colour and flag accuracy."""
+    nb = n_blocks * env.BLOCK_FEATURES
+    blocks = lambda s: s[:, :nb].reshape(len(s), n_blocks, env.BLOCK_FEATURES)
+    p, t = blocks(pred), blocks(state)
+    err = np.linalg.norm(p[..., :3] - t[..., :3], axis=-1) * 1000.0  # (N, n_blocks) mm
+    start = np.repeat(t[starts, 0, :3], lengths, axis=0)  # (N, 3) the first block where its episode began
+    still = np.linalg.norm(t[:, 0, :3] - start, axis=1) < 0.002
+    yaw = lambda b: np.arctan2(b[..., 4], b[..., 3]) / 2  # the block's yaw mod 180 deg (cos 2yaw, sin 2yaw)
+    dyaw = np.abs((yaw(p) - yaw(t) + np.pi / 2) % np.pi - np.pi / 2)  # (N, n_blocks)
+
+    def stats(e):
+        return {"frames": int(e.shape[0]), **({"mean": float(e.mean()), "median": float(np.median(e)),
+                                               "p90": float(np.percentile(e, 90)), "within_5mm": float((e < 5).mean())}
+                                              if e.size else {})}
+    flags = (pred[:, nb:] > 0.5) == (state[:, nb:] > 0.5)  # (N, 2) swapped, lights off
+    return {"position_mm": stats(err.ravel()), "position_mm_block_still": stats(err[still, 0]),
+            "position_mm_block_moved": stats(err[~still, 0]), "position_mm_first_step": stats(err[starts, 0]),
+            "yaw_deg_mean": float(np.degrees(dyaw).mean()),
+            "colour_accuracy": float(((p[..., 5] > 0.5) == (t[..., 5] > 0.5)).mean()),
+            "flag_accuracy": [float(a) for a in flags.mean(0)]}
+
+
+def save(path, params, cfg: act.ACTConfig, norm: dict, report: dict | None = None):
+    """Write a trained estimator: params, layout, the state normalisation it reads out in, and its errors."""
+    layout = {k: v for k, v in cfg.to_dict().items() if k in LAYOUT}
+    checkpoint.save(path, {"params": params}, {"kind": KIND, "layout": layout, "report": report or {},
+                                               "norm": {k: np.asarray(v).tolist() for k, v in norm.items()}})
+
+
+def load(path) -> tuple:
+    """(params, cfg, norm, meta) of a saved estimator (CheckpointError if it is not one)."""
+    flat, meta = checkpoint.read(path)
+    if meta.get("kind") != KIND:
+        raise checkpoint.CheckpointError(f"{path}: not a state estimator (kind {meta.get('kind')!r})")
+    try:
+        layout = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["layout"].items()}
+        cfg = act.preset("small", **layout)
+        norm = {k: np.asarray(meta["norm"][k], np.float32) for k in ("mean", "std")}
+    except (KeyError, TypeError, ValueError) as e:
+        raise checkpoint.CheckpointError(f"{path}: bad estimator metadata ({e!r})") from None
+    like = {"params": jax.eval_shape(lambda: init(jax.random.PRNGKey(0), cfg))}
+    return checkpoint.build(flat, like, path)["params"], cfg, norm, meta
+
+
+def renormalised(params: dict, norm: dict, to: dict) -> dict:
+    """The same estimator reading out in another state normalisation `to` (its readout folded: exact)."""
+    ratio = np.asarray(norm["std"]) / np.asarray(to["std"])  # (S,)
+    out = params["out"]
+    return {**params, "out": {"w": np.asarray(out["w"]) * ratio,
+                              "b": (np.asarray(out["b"]) * np.asarray(norm["std"]) + np.asarray(norm["mean"])
+                                    - np.asarray(to["mean"])) / np.asarray(to["std"])}}
