@@ -66,32 +66,40 @@ def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, stat
         raise ValueError(f"images {images.shape} and states {state.shape}: expected (N, 3, H, 2W, 3) and (N, "
                          f"{cfg.state_dim})")
     ocfg = optim.AdamWConfig(lr=ecfg.lr, warmup_steps=ecfg.warmup, total_steps=ecfg.steps)
+    # The cosine's length is an argument, not ocfg's: a deadline shortens it without a recompile.
     k_init, k_data = jax.random.split(key)
     params = init(k_init, cfg) | (start or {})
     opt = optim.init(params)
     imgs = jnp.asarray(images)
     target = jnp.asarray((state - norm["mean"]) / norm["std"], jnp.float32)  # (N, S)
 
-    def one(carry, k):
+    def one(carry, k, total):
         params, opt = carry
         idx = jax.random.randint(k, (ecfg.batch,), 0, imgs.shape[0])
         loss_fn = lambda p: jnp.abs(jax.vmap(lambda x: act.estimate(p, cfg, x))(imgs[idx]) - target[idx]).mean()
         loss, grads = jax.value_and_grad(loss_fn)(params)
-        params, opt = optim.update(grads, opt, params, ocfg)
+        lr = optim.warmup_cosine(opt.step * ecfg.steps / total, ocfg)  # the schedule squeezed into `total` steps
+        params, opt = optim.update(grads, opt, params, ocfg, lr=lr)
         return (params, opt), loss
 
     @jax.jit
-    def call(params, opt, k0):
-        (params, opt), losses = jax.lax.scan(one, (params, opt), jax.random.split(k0, ecfg.steps_per_call))
+    def call(params, opt, k0, total):
+        (params, opt), losses = jax.lax.scan(lambda c, k: one(c, k, total), (params, opt),
+                                             jax.random.split(k0, ecfg.steps_per_call))
         return params, opt, losses.mean()
 
-    losses, done, t0 = [], 0, time.time()
-    while done < ecfg.steps and (deadline is None or time.time() < deadline):
-        params, opt, loss = call(params, opt, jax.random.fold_in(k_data, done))
+    losses, done, total, t0 = [], 0, ecfg.steps, time.time()
+    while done < total:
+        params, opt, loss = call(params, opt, jax.random.fold_in(k_data, done), jnp.float32(total))
         done += ecfg.steps_per_call
         losses.append(float(loss))
+        if done == 2 * ecfg.steps_per_call:
+            t1 = time.time()  # past the compile
+        if deadline is not None and done > 2 * ecfg.steps_per_call:  # fit the rest of the schedule before it
+            rate = (done - 2 * ecfg.steps_per_call) / max(time.time() - t1, 1e-6)
+            total = min(total, max(done + ecfg.steps_per_call, int(done + rate * (deadline - time.time()))))
         if done % log_every < ecfg.steps_per_call:
-            log(f"estimator step {done}: loss {losses[-1]:.4f} ({time.time() - t0:.0f} s)")
+            log(f"estimator step {done} of {total}: loss {losses[-1]:.4f} ({time.time() - t0:.0f} s)")
     return {"params": jax.device_get(params), "loss": losses, "steps": done}
 
 

@@ -131,10 +131,12 @@ def init(params) -> OptState:
     return OptState(jnp.zeros((), jnp.int32), jax.tree.map(zeros, params), jax.tree.map(zeros, params))
 
 
-def update(grads, state: OptState, params, cfg: AdamWConfig):
-    """Clip, then apply one AdamW step to every leaf. Returns (new_params, new_state)."""
+def update(grads, state: OptState, params, cfg: AdamWConfig, lr=None):
+    """Clip, then apply one AdamW step to every leaf. Returns (new_params, new_state).
+
+    lr: this step's learning rate (may be traced), instead of cfg's schedule."""
     grads = clip_by_global_norm(grads, cfg.clip_norm)
-    lr = warmup_cosine(state.step, cfg)
+    lr = warmup_cosine(state.step, cfg) if lr is None else lr
     t = (state.step + 1).astype(jnp.float32)
     leaf = lambda g, m, v, p: adamw_leaf(g.astype(jnp.float32), m, v, p, t, lr, cfg)
     out = jax.tree.map(leaf, grads, state.mu, state.nu, params)  # each leaf -> (p, m, v)

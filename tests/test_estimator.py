@@ -1,0 +1,117 @@
+"""The camera state estimator and the perceive-then-act policy: it reads a square's position off synthetic
+images, its errors are scored as constructed, and a composed policy acts on its estimate, never the sim's state."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ptejax import act, checkpoint, data, estimator, policy, rollout
+
+S = 8  # the single-block state: pos (3), cos 2yaw, sin 2yaw, is_blue, swapped, lights off
+
+
+def squares(n, seed):
+    """Images (n, 3, 16, 32, 3) with a white 3 x 3 square in pair 0's left eye at the state's (x, y)."""
+    rng = np.random.default_rng(seed)
+    state = rng.uniform(0, 1, (n, S)).astype(np.float32)
+    images = np.zeros((n, 3, 16, 32, 3), np.uint8)
+    for i, (x, y) in enumerate(state[:, :2]):
+        r, c = int(round(y * 12)), int(round(x * 12))
+        images[i, 0, r:r + 3, c:c + 3] = 255
+    return images, state
+
+
+def tiny(**kw):
+    return act.preset("tiny", state_dim=S, image_hw=(16, 16), **kw)
+
+
+def test_estimator_reads_a_square_far_better_than_blind():
+    images, state = squares(256, 0)
+    held, held_state = squares(64, 1)
+    cfg = tiny(cnn_channels=(8, 8))
+    norm = estimator.state_norm(state)
+    res = estimator.fit(jax.random.PRNGKey(0), cfg, estimator.EstimatorConfig(steps=300, batch=32, lr=3e-3,
+                                                                              steps_per_call=50), images, state, norm)
+    pred = estimator.predict(res["params"], cfg, norm, held)
+    err = np.abs(pred[:, :2] - held_state[:, :2]).mean()
+    blind = np.abs(norm["mean"][:2] - held_state[:, :2]).mean()
+    assert res["steps"] == 300 and err < 0.35 * blind, (err, blind)
+
+
+def test_errors_as_constructed():
+    """Two episodes of 3 frames: the block still, then moved; a 3 mm and a 10 mm error; yaw wraps at 180 deg."""
+    state = np.zeros((6, S), np.float32)
+    state[:, 3] = 1.0  # yaw 0
+    state[2, 0] = state[5, 1] = 0.05  # moved 5 cm at each episode's last frame
+    pred = state.copy()
+    pred[:, 0] += 0.003
+    pred[[2, 5], 1] += 0.010  # the moved frames: 3 mm in x and 10 mm in y
+    ang = np.deg2rad(2 * 179.0)  # yaw 179 deg is 1 deg from yaw 0 (the block's yaw is mod 180)
+    pred[0, 3:5] = np.cos(ang), np.sin(ang)
+    pred[1, 6] = 1.0  # one wrong swapped flag
+    e = estimator.errors(pred, state, np.array([0, 3]), np.array([3, 3]), n_blocks=1)
+    assert e["position_mm_block_still"]["frames"] == 4 and e["position_mm_block_moved"]["frames"] == 2
+    np.testing.assert_allclose(e["position_mm_block_still"]["mean"], 3.0, atol=1e-3)
+    np.testing.assert_allclose(e["position_mm_block_moved"]["mean"], np.hypot(3, 10), atol=1e-3)
+    np.testing.assert_allclose(e["yaw_deg_mean"], 1.0 / 6, atol=1e-3)
+    assert e["flag_accuracy"] == [5 / 6, 1.0] and e["colour_accuracy"] == 1.0
+
+
+@pytest.fixture(scope="module")
+def composed(tmp_path_factory):
+    """A tiny state policy and a tiny estimator (random inits: exactness needs no training), composed."""
+    d = tmp_path_factory.mktemp("compose")
+    eps, lengths, seeds = data.synthetic(2, t_max=10, state_dim=S, image_hw=(16, 16), seed=0)
+    ds = data.from_episodes(eps, lengths, seeds)
+    pcfg = tiny(use_images=False)
+    checkpoint.save(d / "state.npz", {"params": act.init(jax.random.PRNGKey(1), pcfg)},
+                    {"config": {"model": pcfg.to_dict()}, "norm": data.norm_to_json(ds.norm)})
+    ecfg = tiny()
+    enorm = estimator.state_norm(np.random.default_rng(0).normal(2.0, 3.0, (50, S)))  # not the policy's
+    eparams = jax.device_get(estimator.init(jax.random.PRNGKey(2), ecfg))
+    estimator.save(d / "est.npz", eparams, ecfg, enorm, {"note": "random"})
+    cfg = policy.compose(d / "state.npz", d / "est.npz", d / "composed.npz")
+    return d, ds, cfg, (eparams, ecfg, enorm)
+
+
+def test_composed_policy_acts_on_the_estimate(composed):
+    """The composed chunk equals the state policy's chunk given the estimator's (renormalised) reading."""
+    d, ds, cfg, (eparams, ecfg, enorm) = composed
+    assert cfg.state_from_images and cfg.reads_images and not cfg.reads_state and cfg.env_images["image_hw"] == (16, 16)
+    pc, ccfg, nc = policy.load(d / "composed.npz")
+    ps, scfg, ns = policy.load(d / "state.npz")
+    obs = {k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "state", "images")}
+    est = estimator.predict(eparams, ecfg, enorm, ds.arrays["images"][3:5])  # (2, S) raw
+    want = act.infer(ps, scfg, ns, {"pose": obs["pose"], "state": jnp.asarray(est)})
+    got = act.infer(pc, ccfg, nc, rollout.policy_obs(obs, ccfg))
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    truth = act.infer(ps, scfg, ns, {"pose": obs["pose"], "state": obs["state"]})
+    assert np.abs(np.asarray(got) - np.asarray(truth)).max() > 1e-3  # it does not act on the true state
+    assert "state" not in rollout.policy_obs(obs, ccfg)  # the simulator's state never reaches it
+
+
+def test_composed_half_is_close(composed, tmp_path):
+    d, ds, _, _ = composed
+    policy.compose(d / "state.npz", d / "est.npz", tmp_path / "half.npz", half=True)
+    (p32, c, n), (p16, _, _) = policy.load(d / "composed.npz"), policy.load(tmp_path / "half.npz")
+    obs = rollout.policy_obs({k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "images")}, c)
+    a32, a16 = act.infer(p32, c, n, obs), act.infer(p16, c, n, obs)
+    assert np.abs(np.asarray(a32) - np.asarray(a16)).max() < 2e-2 * (np.abs(np.asarray(a32)).max() + 1)
+
+
+def test_compose_refuses_misfits(composed, tmp_path):
+    d, _, _, (eparams, ecfg, enorm) = composed
+    with pytest.raises(checkpoint.CheckpointError, match="not a state policy"):
+        policy.compose(d / "composed.npz", d / "est.npz", tmp_path / "x.npz")  # already reads an estimate
+    other = dataclasses.replace(ecfg, state_dim=7)
+    estimator.save(tmp_path / "est7.npz", jax.device_get(estimator.init(jax.random.PRNGKey(0), other)), other,
+                   {"mean": np.zeros(7), "std": np.ones(7)})
+    with pytest.raises(checkpoint.CheckpointError, match="state_dim: estimator 7, policy 8"):
+        policy.compose(d / "state.npz", tmp_path / "est7.npz", tmp_path / "x.npz")
+    with pytest.raises(checkpoint.CheckpointError, match="not a state estimator"):
+        estimator.load(d / "state.npz")
+    with pytest.raises(ValueError, match="state_from_images=True needs use_state=True"):
+        tiny(use_state=False, state_from_images=True)
