@@ -152,8 +152,8 @@ def test_non_finite_action_is_reported():
 
 
 def test_perceive_shifts_only_the_block_positions():
-    from types import SimpleNamespace
-    cfg = SimpleNamespace(use_state=True, use_images=False)
+    from ptejax import act
+    cfg = act.preset("tiny", use_images=False, state_dim=14)
     state = np.arange(2 * 6 + 2, dtype=np.float32)  # two blocks of (pos, cos, sin, is_blue), two flags
     bias = np.array([[0.1, 0.2, 0.3], [-1.0, -2.0, -3.0]], np.float32)
     seen = rollout.perceive({"pose": np.zeros(26), "state": state, "images": None}, cfg, bias)
