@@ -3,7 +3,8 @@
     python experiments/train_estimator.py --data runs/demos_single --resets 4096 --steps 20000 \\
         --out runs/estimator --compose assets/policy
 
-Trains on every frame of --data's demonstrations but the last --held episodes (plus --resets fresh
+Trains on every frame of --data's demonstrations (one dataset or several of one image layout) but the
+last dataset's last --held episodes (plus --resets fresh
 single-block resets: more layouts for one render each), reports the estimate's errors on the held
 episodes (block position in mm with the block still, as during the approach, and moved; yaw; colour
 and flags), and writes OUT/estimator.npz, OUT/errors.json, OUT/loss.csv, OUT/config.json. With
@@ -25,8 +26,8 @@ from ptejax import act, cli, data, env, estimator, io, policy, probe
 def parse(argv=None):
     """Command-line arguments."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, help="a demonstration dataset with images")
-    p.add_argument("--held", type=int, default=8, help="its last HELD episodes are held out")
+    p.add_argument("--data", required=True, nargs="+", help="demonstration datasets with images")
+    p.add_argument("--held", type=int, default=8, help="the last dataset's last HELD episodes are held out")
     p.add_argument("--resets", type=int, default=0, help="fresh resets added to the training frames")
     p.add_argument("--like", default="small", choices=sorted(act.PRESETS), help="the backbone layout of this preset")
     p.add_argument("--init-backbone", default=None, metavar="PROBE", help="start the backbone from a saved probe")
@@ -54,22 +55,29 @@ def main(argv=None):
     args, ecfg = parse(argv)
     t0 = time.time()
     deadline = None if args.max_seconds is None else t0 + args.max_seconds
-    ds = data.load(args.data, keys=["state", "images"])
+    *train_sets, ds = [data.load(d, keys=["state", "images"]) for d in args.data]
     m = ds.manifest["config"]
-    if len(ds.lengths) <= args.held:
-        raise ValueError(f"--held {args.held}: the dataset has only {len(ds.lengths)} episodes")
-    hw, ss = tuple(m["image_hw"]), int(m.get("image_supersample", 1))
+    if len(ds.lengths) < args.held or (len(ds.lengths) == args.held and not train_sets):
+        raise ValueError(f"--held {args.held}: {args.data[-1]} has {len(ds.lengths)} episodes and nothing else is "
+                         "left to train on")
+    layout = lambda c: (tuple(c["image_hw"]), int(c.get("image_supersample", 1)), c["state_dim"])
+    for d, other in zip(args.data, train_sets):
+        if layout(other.manifest["config"]) != layout(m):
+            raise ValueError(f"--data {d}: images/state {layout(other.manifest['config'])}, {args.data[-1]}'s are {layout(m)}")
+    hw, ss, _ = layout(m)
     n_blocks = (m["state_dim"] - 2) // env.BLOCK_FEATURES
     cfg = act.preset(args.like, image_hw=hw, image_supersample=ss, state_dim=m["state_dim"])
     cut = int(ds.starts[-args.held])  # the held episodes' first frame
-    images, state = ds.arrays["images"][:cut], ds.arrays["state"][:cut]
+    images = np.concatenate([o.arrays["images"] for o in train_sets] + [ds.arrays["images"][:cut]])
+    state = np.concatenate([o.arrays["state"] for o in train_sets] + [ds.arrays["state"][:cut]])
     if args.resets:
         if n_blocks != 1:
             raise ValueError(f"--resets: single-block data only (this dataset has {n_blocks} blocks)")
         sys = env.make(env.EnvConfig(task="single", image_hw=hw, image_supersample=ss))
         r_img, r_state = probe.frames(sys, jax.random.split(jax.random.PRNGKey(args.seed + 1), args.resets), batch=256)
         images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
-    print(f"{len(images)} training frames ({cut} of {len(ds.lengths) - args.held} episodes, {args.resets} resets), "
+    n_eps = sum(len(o.lengths) for o in train_sets) + len(ds.lengths) - args.held
+    print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets), "
           f"{len(ds.arrays['state']) - cut} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
     norm = estimator.state_norm(state)
     init = None if args.init_backbone is None else {"backbone": probe.backbone_params(args.init_backbone, cfg)}
@@ -81,12 +89,13 @@ def main(argv=None):
     errs = estimator.errors(pred, ds.arrays["state"][held], ds.starts[-args.held:] - cut, ds.lengths[-args.held:],
                             n_blocks)
     out = Path(args.out)
-    report = {"held_episodes": args.held, "train_frames": len(images), "steps": res["steps"], **errs}
+    report = {"held_episodes": args.held, "train_episodes": n_eps, "train_resets": args.resets,
+              "train_frames": len(images), "steps": res["steps"], **errs}
     estimator.save(out / "estimator.npz", res["params"], cfg, norm, report)
     io.write_json(out / "errors.json", report)
     io.write_csv(out / "loss.csv", [{"step": (i + 1) * ecfg.steps_per_call, "loss": v} for i, v in enumerate(res["loss"])])
     io.write_json(out / "config.json", {"args": vars(args), "estimator": ecfg.__dict__, "model": cfg.to_dict(),
-                                        "elapsed_s": round(t_done, 1), "data_manifest_sha": ds.manifest.get("sha256")})
+                                        "elapsed_s": round(t_done, 1), "data_seeds": [o.manifest["config"]["collector"]["seed"] for o in train_sets + [ds]]})
     p = errs["position_mm"]
     print(f"held-out: position {p['mean']:.1f} mm mean, {p['median']:.1f} median, {100 * p['within_5mm']:.0f} % within "
           f"5 mm (block still {errs['position_mm_block_still'].get('mean', float('nan')):.1f} mm, moved "

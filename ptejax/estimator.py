@@ -12,6 +12,7 @@ simulator's state. The model is act.estimator_spec / act.estimate (the probe's, 
 """
 
 import dataclasses
+import functools
 import time
 
 import jax
@@ -57,7 +58,8 @@ def state_norm(state: np.ndarray) -> dict:
 
 
 def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, state: np.ndarray, norm: dict,
-        deadline: float | None = None, start: dict | None = None, log=print, log_every: int = 1000) -> dict:
+        deadline: float | None = None, start: dict | None = None, log=functools.partial(print, flush=True),
+        log_every: int = 1000) -> dict:
     """Train on frames images (N, 3, H, 2W, 3) uint8 -> raw states (N, S); stop early at time `deadline`.
     `start` replaces parts of the fresh params (e.g. {"backbone": a probe's}).
 
