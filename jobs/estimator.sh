@@ -17,7 +17,7 @@ source jobs/lib.sh
 [ -f $DATA/manifest.json ] || run 300 python experiments/collect_demos.py --task single --episodes $DEMOS \
   --batch $(( DEMOS < 1000 ? DEMOS : 1000 )) --seed $DSEED --out $DATA
 run $(( TRAIN_S + 150 )) python experiments/train_estimator.py --data $DATA --held $HELD --resets $RESETS \
-  --steps $STEPS --batch $BATCH --lr $LR --max-seconds $TRAIN_S ${INIT:+--init-backbone $INIT} \
+  --steps $STEPS --batch $BATCH --lr $LR --steps-per-call 20 --max-seconds $TRAIN_S ${INIT:+--init-backbone $INIT} \
   --compose $POLICY --half --out $OUT/estimator
 P=$OUT/estimator/policy
 [ -f $P/ckpt.npz ] || { log "no composed policy: stop"; exit 1; }

@@ -35,7 +35,7 @@ class EstimatorConfig:
     batch: int = 128
     lr: float = 1e-3
     warmup: int = 500
-    steps_per_call: int = 50  # optimiser steps per dispatch (a lax.scan), so the host never waits
+    steps_per_call: int = 1  # optimiser steps per dispatch (a lax.scan; > 1 on a GPU, so the host never waits)
 
     def __post_init__(self):
         """One clear line per bad value."""
@@ -86,6 +86,9 @@ def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, stat
 
     @jax.jit
     def call(params, opt, k0, total):
+        if ecfg.steps_per_call == 1:  # no loop: XLA's CPU convolutions inside a while loop ran 15x slower
+            (params, opt), loss = one((params, opt), k0, total)
+            return params, opt, loss
         (params, opt), losses = jax.lax.scan(lambda c, k: one(c, k, total), (params, opt),
                                              jax.random.split(k0, ecfg.steps_per_call))
         return params, opt, losses.mean()
