@@ -56,6 +56,7 @@ def main(argv=None):
     t0 = time.time()
     deadline = None if args.max_seconds is None else t0 + args.max_seconds
     *train_sets, ds = [data.load(d, keys=["state", "images"]) for d in args.data]
+    seeds = [o.manifest["config"]["collector"]["seed"] for o in train_sets + [ds]]
     m = ds.manifest["config"]
     if len(ds.lengths) < args.held or (len(ds.lengths) == args.held and not train_sets):
         raise ValueError(f"--held {args.held}: {args.data[-1]} has {len(ds.lengths)} episodes and nothing else is "
@@ -70,24 +71,24 @@ def main(argv=None):
     cut = int(ds.starts[-args.held])  # the held episodes' first frame
     images = np.concatenate([o.arrays["images"] for o in train_sets] + [ds.arrays["images"][:cut]])
     state = np.concatenate([o.arrays["state"] for o in train_sets] + [ds.arrays["state"][:cut]])
+    n_eps = sum(len(o.lengths) for o in train_sets) + len(ds.lengths) - args.held
+    held_images, held_state = ds.arrays["images"][cut:].copy(), ds.arrays["state"][cut:].copy()
+    del train_sets, ds.arrays  # the frames live on in the concatenation (and on the device): no third copy
     if args.resets:
         if n_blocks != 1:
             raise ValueError(f"--resets: single-block data only (this dataset has {n_blocks} blocks)")
         sys = env.make(env.EnvConfig(task="single", image_hw=hw, image_supersample=ss))
         r_img, r_state = probe.frames(sys, jax.random.split(jax.random.PRNGKey(args.seed + 1), args.resets), batch=256)
         images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
-    n_eps = sum(len(o.lengths) for o in train_sets) + len(ds.lengths) - args.held
     print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets), "
-          f"{len(ds.arrays['state']) - cut} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
+          f"{len(held_state)} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
     norm = estimator.state_norm(state)
     init = None if args.init_backbone is None else {"backbone": probe.backbone_params(args.init_backbone, cfg)}
     res = estimator.fit(jax.random.PRNGKey(args.seed), cfg, ecfg, images, state, norm,
                         deadline=deadline, start=init)
     t_done = time.time() - t0
-    held = slice(cut, None)
-    pred = estimator.predict(res["params"], cfg, norm, ds.arrays["images"][held])
-    errs = estimator.errors(pred, ds.arrays["state"][held], ds.starts[-args.held:] - cut, ds.lengths[-args.held:],
-                            n_blocks)
+    pred = estimator.predict(res["params"], cfg, norm, held_images)
+    errs = estimator.errors(pred, held_state, ds.starts[-args.held:] - cut, ds.lengths[-args.held:], n_blocks)
     out = Path(args.out)
     report = {"held_episodes": args.held, "train_episodes": n_eps, "train_resets": args.resets,
               "train_frames": len(images), "steps": res["steps"], **errs}
@@ -95,7 +96,7 @@ def main(argv=None):
     io.write_json(out / "errors.json", report)
     io.write_csv(out / "loss.csv", [{"step": (i + 1) * ecfg.steps_per_call, "loss": v} for i, v in enumerate(res["loss"])])
     io.write_json(out / "config.json", {"args": vars(args), "estimator": ecfg.__dict__, "model": cfg.to_dict(),
-                                        "elapsed_s": round(t_done, 1), "data_seeds": [o.manifest["config"]["collector"]["seed"] for o in train_sets + [ds]]})
+                                        "elapsed_s": round(t_done, 1), "data_seeds": seeds})
     p = errs["position_mm"]
     print(f"held-out: position {p['mean']:.1f} mm mean, {p['median']:.1f} median, {100 * p['within_5mm']:.0f} % within "
           f"5 mm (block still {errs['position_mm_block_still'].get('mean', float('nan')):.1f} mm, moved "

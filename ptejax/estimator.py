@@ -75,7 +75,7 @@ def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, stat
     imgs = jnp.asarray(images)
     target = jnp.asarray((state - norm["mean"]) / norm["std"], jnp.float32)  # (N, S)
 
-    def one(carry, k, total):
+    def one(carry, k, total, imgs, target):
         params, opt = carry
         idx = jax.random.randint(k, (ecfg.batch,), 0, imgs.shape[0])
         loss_fn = lambda p: jnp.abs(jax.vmap(lambda x: act.estimate(p, cfg, x))(imgs[idx]) - target[idx]).mean()
@@ -85,17 +85,17 @@ def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, stat
         return (params, opt), loss
 
     @jax.jit
-    def call(params, opt, k0, total):
+    def call(params, opt, k0, total, imgs, target):  # the frames are arguments: a closure would embed them
         if ecfg.steps_per_call == 1:  # no loop: XLA's CPU convolutions inside a while loop ran 15x slower
-            (params, opt), loss = one((params, opt), k0, total)
+            (params, opt), loss = one((params, opt), k0, total, imgs, target)
             return params, opt, loss
-        (params, opt), losses = jax.lax.scan(lambda c, k: one(c, k, total), (params, opt),
+        (params, opt), losses = jax.lax.scan(lambda c, k: one(c, k, total, imgs, target), (params, opt),
                                              jax.random.split(k0, ecfg.steps_per_call))
         return params, opt, losses.mean()
 
     losses, done, total, t0 = [], 0, ecfg.steps, time.time()
     while done < total:
-        params, opt, loss = call(params, opt, jax.random.fold_in(k_data, done), jnp.float32(total))
+        params, opt, loss = call(params, opt, jax.random.fold_in(k_data, done), jnp.float32(total), imgs, target)
         done += ecfg.steps_per_call
         losses.append(float(loss))
         if done == 2 * ecfg.steps_per_call:

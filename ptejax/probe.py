@@ -99,7 +99,7 @@ def fit(key, pcfg: ProbeConfig, images: np.ndarray, xy: np.ndarray, held_images:
     imgs, target = jnp.asarray(images), jnp.asarray((xy - mean) / std)
 
     @jax.jit
-    def step(params, state, k):
+    def step(params, state, k, imgs, target):  # the frames are arguments: a closure would embed them as constants
         idx = jax.random.randint(k, (pcfg.batch,), 0, len(imgs))
         loss_fn = lambda p: jnp.abs(jax.vmap(lambda x: apply(p, cfg, x))(imgs[idx]) - target[idx]).mean()
         loss, grads = jax.value_and_grad(loss_fn)(params)
@@ -108,7 +108,7 @@ def fit(key, pcfg: ProbeConfig, images: np.ndarray, xy: np.ndarray, held_images:
 
     losses = []
     for i in range(pcfg.steps):
-        params, state, loss = step(params, state, jax.random.fold_in(k_data, i))
+        params, state, loss = step(params, state, jax.random.fold_in(k_data, i), imgs, target)
         losses.append(float(loss))
     err = np.linalg.norm(predict(params, cfg, {"mean": mean, "std": std}, held_images) - held_xy, axis=1) * 1000.0  # (N,) mm
     prior = np.linalg.norm(mean - held_xy, axis=1) * 1000.0  # a probe that sees nothing
