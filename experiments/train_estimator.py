@@ -31,6 +31,8 @@ def parse(argv=None):
     p.add_argument("--resets", type=int, default=0, help="fresh resets added to the training frames")
     p.add_argument("--like", default="small", choices=sorted(act.PRESETS), help="the backbone layout of this preset")
     p.add_argument("--init-backbone", default=None, metavar="PROBE", help="start the backbone from a saved probe")
+    p.add_argument("--init-from", default=None, metavar="ESTIMATOR",
+                   help="start from a saved estimator (all its params and its normalisation; a longer run)")
     p.add_argument("--steps", type=int, default=estimator.EstimatorConfig.steps)
     p.add_argument("--batch", type=int, default=estimator.EstimatorConfig.batch)
     p.add_argument("--lr", type=float, default=estimator.EstimatorConfig.lr)
@@ -84,6 +86,10 @@ def main(argv=None):
           f"{len(held_state)} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
     norm = estimator.state_norm(state)
     init = None if args.init_backbone is None else {"backbone": probe.backbone_params(args.init_backbone, cfg)}
+    if args.init_from:
+        init, icfg, norm, _ = estimator.load(args.init_from)
+        if any(getattr(icfg, k) != getattr(cfg, k) for k in estimator.LAYOUT):
+            raise ValueError(f"--init-from {args.init_from}: its layout is not this data's and --like's")
     res = estimator.fit(jax.random.PRNGKey(args.seed), cfg, ecfg, images, state, norm,
                         deadline=deadline, start=init)
     t_done = time.time() - t0
