@@ -1,6 +1,7 @@
 """Reproduce the paper's Table 1: a sweep over the proleptic variable f as ONE vmapped rollout.
 
-    python experiments/sweep_f.py                       # shipped policy, f = 0 5 10 15 20, 100 episodes each
+    python experiments/sweep_f.py                       # shipped camera policy, f = 0 5 10 15 20, 100 episodes each
+    python experiments/sweep_f.py --policy assets/policy  # the state-only policy (reads the simulator's state): fast
     python experiments/sweep_f.py --f 0 10 --episodes 8 --policy runs/act_small/ckpt
 
 Every (f, episode) pair is one lane of a single jitted, device-sharded program
@@ -19,7 +20,7 @@ import numpy as np
 
 from ptejax import cli, distributed, env, io, policy, rollout, sweep
 
-DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy"
+DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy_camera"  # cameras + arm pose
 PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20: (2.418, 75)}
 
 
@@ -80,7 +81,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", default=str(DEFAULT_POLICY), help="checkpoint folder (train_act.py's ckpt)")
+    p.add_argument("--policy", default=str(DEFAULT_POLICY), help="checkpoint folder (default: the shipped camera policy; assets/policy: state-only)")
     p.add_argument("--f", type=int, nargs="+", default=[0, 5, 10, 15, 20])
     p.add_argument("--episodes", type=int, default=100, help="episodes per f")
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))

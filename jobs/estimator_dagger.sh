@@ -27,7 +27,7 @@ D=runs/demos_single_${DEMOS}_s0; DC=runs/demos_single_classic_${CLASSIC}_s1
 sets="$R/onpolicy_state $DC $D"
 for i in $(seq 0 $(( ITERS - 1 ))); do
   j=$(( i + 1 ))
-  [ -f $R/policy_$i/ckpt.npz ] || python -c "from ptejax import policy; policy.compose('$POLICY', '$R/est_$i.npz', '$R/policy_$i')"
+  [ -f $R/policy_$i/ckpt.npz ] || python -c "from ptejax import policy; policy.compose('$POLICY', '$R/est_$i.npz', '$R/policy_$i/ckpt.npz')"
   [ -f $R/onpolicy_$i/manifest.json ] || run 200 python experiments/collect_onpolicy.py --policy $R/policy_$i \
     --episodes $ONPOLICY --batch $ONPOLICY --seed $(( 100 + i )) --out $R/onpolicy_$i
   [ -f $R/onpolicy_$i/manifest.json ] || { log "no on-policy frames of round $i: stop"; exit 1; }
