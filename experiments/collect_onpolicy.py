@@ -23,13 +23,15 @@ def main():
     p.add_argument("--supersample", type=int, default=1)
     p.add_argument("--f", type=int, default=0, help="the proleptic variable of the episodes")
     p.add_argument("--tail", type=int, default=10, help="steps kept after the first success")
+    p.add_argument("--every", type=int, default=1, help="keep every EVERY-th step (long four-block episodes)")
+    p.add_argument("--seconds", type=float, default=None, help="episode horizon (default: the env's)")
     p.add_argument("--seed", type=int, default=100)
     p.add_argument("--out", required=True)
     args = p.parse_args()
     hw = None if args.image_size is None else tuple(int(v) for v in args.image_size.lower().split("x"))[::-1]
     try:
         m = onpolicy.collect(args.out, args.policy, args.episodes, args.seed, args.batch, hw, args.supersample,
-                             args.f, args.tail)
+                             args.f, args.tail, args.every, args.seconds)
     except ValueError as e:
         p.error(str(e))
     s = m["config"]["stats"]

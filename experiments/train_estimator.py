@@ -5,7 +5,7 @@
 
 Trains on every frame of --data's demonstrations (one dataset or several of one image layout) but the
 last dataset's last --held episodes (plus --resets fresh
-single-block resets: more layouts for one render each), reports the estimate's errors on the held
+resets of the data's task: more layouts for one render each; --every K keeps every K-th frame), reports the estimate's errors on the held
 episodes (block position in mm with the block still, as during the approach, and moved; yaw; colour
 and flags), and writes OUT/estimator.npz, OUT/errors.json, OUT/loss.csv, OUT/config.json. With
 --compose POLICY it also writes OUT/policy/ckpt.npz: that state policy reading the estimate instead of
@@ -29,6 +29,8 @@ def parse(argv=None):
     p.add_argument("--data", required=True, nargs="+", help="demonstration datasets with images")
     p.add_argument("--held", type=int, default=8, help="the last dataset's last HELD episodes are held out")
     p.add_argument("--resets", type=int, default=0, help="fresh resets added to the training frames")
+    p.add_argument("--every", type=int, default=1,
+                   help="keep every EVERY-th frame of each episode (long four-block episodes; held-out ones too)")
     p.add_argument("--like", default="small", choices=sorted(act.PRESETS), help="the backbone layout of this preset")
     p.add_argument("--init-backbone", default=None, metavar="PROBE", help="start the backbone from a saved probe")
     p.add_argument("--init-from", default=None, metavar="ESTIMATOR",
@@ -48,8 +50,8 @@ def parse(argv=None):
                                          steps_per_call=args.steps_per_call)
     except ValueError as e:
         p.error(str(e))
-    if args.held < 1 or args.resets < 0:
-        p.error(f"--held {args.held} / --resets {args.resets}: need held >= 1 and resets >= 0")
+    if args.held < 1 or args.resets < 0 or args.every < 1:
+        p.error(f"--held {args.held} / --resets {args.resets} / --every {args.every}: need held >= 1, resets >= 0, every >= 1")
     return args, ecfg
 
 
@@ -57,7 +59,7 @@ def main(argv=None):
     args, ecfg = parse(argv)
     t0 = time.time()
     deadline = None if args.max_seconds is None else t0 + args.max_seconds
-    *train_sets, ds = [data.load(d, keys=["state", "images"]) for d in args.data]
+    *train_sets, ds = [data.load(d, keys=["state", "images"], every=args.every) for d in args.data]
     seeds = [o.manifest["config"]["collector"]["seed"] for o in train_sets + [ds]]
     m = ds.manifest["config"]
     if len(ds.lengths) < args.held or (len(ds.lengths) == args.held and not train_sets):
@@ -77,11 +79,11 @@ def main(argv=None):
     held_images, held_state = ds.arrays["images"][cut:].copy(), ds.arrays["state"][cut:].copy()
     del train_sets, ds.arrays  # the frames live on in the concatenation (and on the device): no third copy
     if args.resets:
-        if n_blocks != 1:
-            raise ValueError(f"--resets: single-block data only (this dataset has {n_blocks} blocks)")
-        sys = env.make(env.EnvConfig(task="single", image_hw=hw, image_supersample=ss))
+        task = next(name for name, n in env.TASKS.items() if n == n_blocks)
+        sys = env.make(env.EnvConfig(task=task, image_hw=hw, image_supersample=ss))
         r_img, r_state = probe.frames(sys, jax.random.split(jax.random.PRNGKey(args.seed + 1), args.resets), batch=256)
         images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
+    state, held_state = estimator.canonical(state, n_blocks), estimator.canonical(held_state, n_blocks)
     print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets), "
           f"{len(held_state)} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
     norm = estimator.state_norm(state)

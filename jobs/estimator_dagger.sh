@@ -1,47 +1,75 @@
 #!/usr/bin/env bash
 # Device job (one or more GPU calls of < 10 min; a later call on the same machine resumes): DAgger for the
-# camera state estimator. Demonstrations (DEMOS teleoperator-like of seed 0, CLASSIC of the classic
-# demonstrator, seed 1, the one the state policy learned from), then ITERS rounds of: the composed policy
-# (state policy POLICY reading estimator i) rolls out ONPOLICY episodes whose frames and true states are
-# recorded (experiments/collect_onpolicy.py, seed 100 + i), estimator i+1 is trained from estimator i on
+# camera state estimator. Demonstrations (DEMOS teleoperator-like of seed 0; single block: also CLASSIC of
+# the classic demonstrator, seed 1, the one assets/policy learned from), then ITERS rounds of: the composed
+# policy (state policy POLICY reading estimator i) rolls out ONPOLICY episodes whose frames and true states
+# are recorded (experiments/collect_onpolicy.py, seed 100 + i), estimator i+1 is trained from estimator i on
 # every frame so far (the newest on-policy set's last HELD episodes held out), composed, and measured at
-# f = 0 over the four conditions (ALL_EPISODES). Round 0 also records the state policy's own episodes.
+# f = 0 over the four conditions (ALL_EPISODES; sweep_f.py, or four_block.py for TASK=four). Round 0 also
+# records the state policy's own episodes; with EST0 empty, estimator 0 is first trained on those frames.
 #   bash jobs/estimator_dagger.sh
+#   TASK=four bash jobs/estimator_dagger.sh      # assets/policy_four_state; every EVERY-th frame of 60 s episodes
+#   TASK=four DEMOS=4 DEMO_S=50 ONPOLICY=4 STATE_EPS=4 RESETS=8 STEPS=4 HELD=1 ALL_EPISODES=4 ITERS=1 EP_S=3 SLACK=900 \
+#     DEADLINE=5000 OUT=/tmp/dg R=/tmp/dg/r bash jobs/estimator_dagger.sh   (CPU check)
 # Back in $OUT: log.txt, results.tgz (errors, loss, sweeps), est_<i>.npz (each estimator, 0.75 MB).
 set -u
-OUT=${OUT:-runs/dagger_out}; R=${R:-runs/dagger}; DEMOS=${DEMOS:-1000}; CLASSIC=${CLASSIC:-400}
-EST0=${EST0:-assets/estimator_single/estimator.npz}; POLICY=${POLICY:-assets/policy}; ITERS=${ITERS:-3}
-ONPOLICY=${ONPOLICY:-256}; STATE_EPS=${STATE_EPS:-256}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}
-TRAIN_S=${TRAIN_S:-100}; HELD=${HELD:-16}; ALL_EPISODES=${ALL_EPISODES:-200}; EPISODES=${EPISODES:-100}
+TASK=${TASK:-single}; OUT=${OUT:-runs/dagger_${TASK}_out}; R=${R:-runs/dagger_$TASK}
+if [ $TASK = four ]; then
+  POLICY=${POLICY:-assets/policy_four_state}; EST0=${EST0-}; DEMOS=${DEMOS:-200}; CLASSIC=0; DEMO_S=${DEMO_S:-50}
+  EVERY=${EVERY:-4}; EP_S=${EP_S:-60}; ONPOLICY=${ONPOLICY:-128}; STATE_EPS=${STATE_EPS:-128}
+  ALL_EPISODES=${ALL_EPISODES:-100}; HELD=${HELD:-8}
+else
+  POLICY=${POLICY:-assets/policy}; EST0=${EST0-assets/estimator_single/estimator.npz}; DEMOS=${DEMOS:-1000}
+  CLASSIC=${CLASSIC:-400}; DEMO_S=${DEMO_S:-}; EVERY=${EVERY:-1}; EP_S=${EP_S:-}; ONPOLICY=${ONPOLICY:-256}
+  STATE_EPS=${STATE_EPS:-256}; ALL_EPISODES=${ALL_EPISODES:-200}; HELD=${HELD:-16}
+fi
+ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
+EPISODES=${EPISODES:-100}; PROBE=${PROBE:-assets/probe_small/probe.npz}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 pack_estimators() { cp $R/est_*.npz $OUT/ 2>/dev/null; true; }
 PACK_EXTRA=pack_estimators
 source jobs/lib.sh
-D=runs/demos_single_${DEMOS}_s0; DC=runs/demos_single_classic_${CLASSIC}_s1
-[ -f $D/manifest.json ] || run 200 python experiments/collect_demos.py --task single --episodes $DEMOS --batch 500 --seed 0 --out $D
-[ -f $DC/manifest.json ] || run 150 python experiments/collect_demos.py --task single --demonstrator classic \
-  --episodes $CLASSIC --batch $CLASSIC --seed 1 --out $DC
-[ -f $R/est_0.npz ] || cp $EST0 $R/est_0.npz
-[ -f $R/onpolicy_state/manifest.json ] || run 150 python experiments/collect_onpolicy.py --policy $POLICY --image-size 64x48 \
-  --episodes $STATE_EPS --batch $STATE_EPS --seed 99 --out $R/onpolicy_state
-sets="$R/onpolicy_state $DC $D"
+D=runs/demos_${TASK}_${DEMOS}_s0; DC=runs/demos_${TASK}_classic_${CLASSIC}_s1
+onpolicy() {  # onpolicy POLICY EPISODES SEED OUT [flags]
+  [ -f $4/manifest.json ] || run $(( 50 + SLACK )) python experiments/collect_onpolicy.py --policy $1 --episodes $2 \
+    --batch $2 --seed $3 --every $EVERY ${EP_S:+--seconds $EP_S} --out $4 "${@:5}"; }
+train() {  # train OUT INIT_FLAGS...: the estimator on every set so far
+  run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS \
+    --every $EVERY --steps $STEPS --batch 128 --lr 5e-4 --steps-per-call 20 --max-seconds $TRAIN_S "${@:2}" \
+    --compose $POLICY --out $1; }
+measure() {  # measure POLICY OUT: f = 0 over the four conditions
+  [ -f $2/results.json ] && return
+  if [ $TASK = four ]; then run $(( 100 + SLACK )) python experiments/four_block.py --policy $1 --f 0 --sweep \
+      --episodes $ALL_EPISODES --batch $ALL_EPISODES ${EP_S:+--seconds $EP_S} --full --out $2
+  else run $(( 50 + SLACK )) python experiments/sweep_f.py --policy $1 --f 0 --episodes $ALL_EPISODES \
+      --condition all --videos 0 --full --out $2; fi; }
+[ -f $D/manifest.json ] || run $(( 100 + SLACK )) python experiments/collect_demos.py --task $TASK --episodes $DEMOS \
+  --batch $(( DEMOS < 500 ? DEMOS : 500 )) --seed 0 ${DEMO_S:+--seconds $DEMO_S} --out $D
+[ $CLASSIC -gt 0 ] && { [ -f $DC/manifest.json ] || run $(( 50 + SLACK )) python experiments/collect_demos.py \
+  --task $TASK --demonstrator classic --episodes $CLASSIC --batch $CLASSIC --seed 1 --out $DC; }
+[ -f $D/manifest.json ] || { log "no demonstrations: stop"; exit 1; }
+hw=$(python -c "import json; c = json.load(open('$D/manifest.json'))['config']; print('%dx%d' % tuple(c['image_hw'][::-1]))")
+onpolicy $POLICY $STATE_EPS 99 $R/onpolicy_state --image-size $hw
+sets="$R/onpolicy_state $( [ $CLASSIC -gt 0 ] && echo $DC ) $D"
+if [ ! -f $R/est_0.npz ]; then
+  if [ -n "$EST0" ]; then cp $EST0 $R/est_0.npz
+  else train $R/train_0 --init-backbone $PROBE; cp $R/train_0/estimator.npz $R/est_0.npz 2>/dev/null
+       [ -f $R/est_0.npz ] || { log "round 0 trained nothing: stop"; exit 1; }; fi
+fi
 for i in $(seq 0 $(( ITERS - 1 ))); do
   j=$(( i + 1 ))
   [ -f $R/policy_$i/ckpt.npz ] || python -c "from ptejax import policy; policy.compose('$POLICY', '$R/est_$i.npz', '$R/policy_$i/ckpt.npz')"
-  [ -f $R/onpolicy_$i/manifest.json ] || run 200 python experiments/collect_onpolicy.py --policy $R/policy_$i \
-    --episodes $ONPOLICY --batch $ONPOLICY --seed $(( 100 + i )) --out $R/onpolicy_$i
+  [ $i -eq 0 ] && measure $R/policy_0 $R/all0_0
+  onpolicy $R/policy_$i $ONPOLICY $(( 100 + i )) $R/onpolicy_$i
   [ -f $R/onpolicy_$i/manifest.json ] || { log "no on-policy frames of round $i: stop"; exit 1; }
   sets="$sets $R/onpolicy_$i"
   if [ ! -f $R/est_$j.npz ]; then
-    run $(( TRAIN_S + 150 )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS \
-      --steps $STEPS --batch 128 --lr 5e-4 --steps-per-call 20 --max-seconds $TRAIN_S --init-from $R/est_$i.npz \
-      --compose $POLICY --out $R/train_$j
+    train $R/train_$j --init-from $R/est_$i.npz
     [ -f $R/train_$j/estimator.npz ] || { log "round $j trained nothing: stop"; exit 1; }
     cp $R/train_$j/estimator.npz $R/est_$j.npz; cp -r $R/train_$j/policy $R/policy_$j
   fi
-  [ -f $R/all0_$j/results.json ] || run 200 python experiments/sweep_f.py --policy $R/policy_$j --f 0 \
-    --episodes $ALL_EPISODES --condition all --videos 0 --full --out $R/all0_$j
+  measure $R/policy_$j $R/all0_$j
 done
-[ -f $R/table1/results.json ] || run 250 python experiments/sweep_f.py --policy $R/policy_$ITERS --f 0 5 10 15 20 \
-  --episodes $EPISODES --condition basic --videos 0 --full --out $R/table1
+[ $TASK = single ] && { [ -f $R/table1/results.json ] || run $(( 100 + SLACK )) python experiments/sweep_f.py \
+  --policy $R/policy_$ITERS --f 0 5 10 15 20 --episodes $EPISODES --condition basic --videos 0 --full --out $R/table1; }
 log done

@@ -224,17 +224,33 @@ def read_shard(path, entry, keys, spec, verify):
     return out
 
 
-def load(path, keys=None, verify=True) -> Dataset:
-    """Load a dataset directory (all keys, or `keys`), verifying it against its manifest."""
+def strided(lengths, every: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices of every `every`-th step of each episode (its first included) and the new lengths."""
+    lengths = np.asarray(lengths, np.int64)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    idx = np.concatenate([s + np.arange(0, n, every) for s, n in zip(starts, lengths)] or [np.zeros(0, np.int64)])
+    return idx, -(-lengths // every)
+
+
+def load(path, keys=None, verify=True, every: int = 1) -> Dataset:
+    """Load a dataset directory (all keys, or `keys`), verifying it against its manifest.
+
+    every > 1 keeps every `every`-th step of each episode, shard by shard (frames for an estimator that
+    reads one step at a time: the kept steps are no longer consecutive control steps)."""
     path = Path(path)
+    if not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"every={every!r}: expected an int >= 1")
     m = read_manifest(path)
     keys = list(m["keys"]) if keys is None else list(keys)
     absent = [k for k in keys if k not in m["keys"]]
     if absent:
         raise DatasetError(f"{path / MANIFEST}: keys {absent} requested, dataset has {list(m['keys'])}")
-    shards = [read_shard(path / e["file"], e, keys, m["keys"], verify) for e in m["shards"]]
+    shards = []
+    for e in m["shards"]:
+        idx, _ = strided(e["lengths"], every)
+        shards.append({k: v[idx] if every > 1 else v for k, v in read_shard(path / e["file"], e, keys, m["keys"], verify).items()})
     arrays = {k: np.concatenate([s[k] for s in shards]) for k in keys}
-    lengths = np.concatenate([np.asarray(e["lengths"], np.int64) for e in m["shards"]])
+    lengths = np.concatenate([strided(e["lengths"], every)[1] for e in m["shards"]])
     seeds = np.concatenate([np.asarray(e["seeds"], np.int64) for e in m["shards"]])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     return Dataset(arrays, starts, lengths, seeds, norm_from_json(m["norm"]), m)

@@ -57,6 +57,21 @@ def state_norm(state: np.ndarray) -> dict:
     return {"mean": x.mean(0).astype(np.float32), "std": np.maximum(x.std(0), STD_FLOOR).astype(np.float32)}
 
 
+def canonical(state: np.ndarray, n_blocks: int) -> np.ndarray:
+    """States (N, S) with their blocks in an order the images show: yellow before blue, then along x + 0.3 y.
+
+    The env numbers blocks at random, and the cameras cannot tell two blocks of one colour apart, so an
+    estimator is trained to read them in this order (the reset's slot grid never ties on it). A state
+    policy trained on randomly numbered blocks reads any order."""
+    if n_blocks == 1:
+        return state
+    nb = n_blocks * env.BLOCK_FEATURES
+    blocks = state[:, :nb].reshape(len(state), n_blocks, env.BLOCK_FEATURES)
+    order = np.argsort(10.0 * blocks[..., 5] + blocks[..., 0] + 0.3 * blocks[..., 1], axis=1, kind="stable")
+    blocks = np.take_along_axis(blocks, order[..., None], axis=1)
+    return np.concatenate([blocks.reshape(len(state), nb), state[:, nb:]], axis=1)
+
+
 def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, state: np.ndarray, norm: dict,
         deadline: float | None = None, start: dict | None = None, log=functools.partial(print, flush=True),
         log_every: int = 1000) -> dict:

@@ -203,3 +203,18 @@ def test_random_shift_keeps_the_eyes_apart():
     images[..., 4:, :] = 255  # right eye white, left eye black
     out = np.asarray(augment.random_shift(jax.random.PRNGKey(0), images, 3))
     assert (out[..., :4, :] == 0).all() and (out[..., 4:, :] == 255).all()
+
+
+def test_load_every_keeps_every_kth_step_of_each_episode(tmp_path):
+    eps, lengths, seeds = data.synthetic(3, t_max=9, state_dim=4, seed=0, min_len=4)
+    w = data.DatasetWriter(tmp_path / "d", {"collector": {"seed": 0}})
+    w.add(eps, lengths, seeds)
+    w.close()
+    full, strided = data.load(tmp_path / "d"), data.load(tmp_path / "d", every=3)
+    np.testing.assert_array_equal(strided.lengths, -(-full.lengths // 3))
+    for e in range(3):  # episode e's steps 0, 3, 6, ... in order
+        want = full.arrays["state"][full.starts[e]:full.starts[e] + full.lengths[e]:3]
+        got = strided.arrays["state"][strided.starts[e]:strided.starts[e] + strided.lengths[e]]
+        np.testing.assert_array_equal(got, want)
+    with pytest.raises(ValueError, match="every=0"):
+        data.load(tmp_path / "d", every=0)

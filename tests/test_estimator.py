@@ -115,3 +115,20 @@ def test_compose_refuses_misfits(composed, tmp_path):
         estimator.load(d / "state.npz")
     with pytest.raises(ValueError, match="state_from_images=True needs use_state=True"):
         tiny(use_state=False, state_from_images=True)
+
+
+def test_canonical_reads_same_coloured_blocks_in_one_order():
+    """Four blocks numbered at random: every numbering gives one state, yellow first, then along x + 0.3 y."""
+    rng = np.random.default_rng(0)
+    blocks = np.zeros((4, 6), np.float32)
+    blocks[:, :2] = [[0.2, 0.0], [-0.2, 0.07], [0.07, -0.07], [-0.07, 0.0]]
+    blocks[:, 5] = [1, 0, 1, 0]  # blue, yellow, blue, yellow
+    flags = np.array([1.0, 0.0], np.float32)
+    states = np.stack([np.concatenate([blocks[p].ravel(), flags]) for p in (rng.permutation(4) for _ in range(6))])
+    out = estimator.canonical(states, 4)
+    np.testing.assert_array_equal(out, np.repeat(out[:1], 6, axis=0))  # one reading for every numbering
+    got = out[0, :24].reshape(4, 6)
+    np.testing.assert_array_equal(got[:, 5], [0, 0, 1, 1])
+    np.testing.assert_allclose(got[:, 0], [-0.2, -0.07, 0.07, 0.2])  # within a colour: along x + 0.3 y
+    np.testing.assert_array_equal(out[0, 24:], flags)
+    np.testing.assert_array_equal(estimator.canonical(states[:, :8], 1), states[:, :8])  # one block: as it is

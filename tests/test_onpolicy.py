@@ -38,3 +38,12 @@ def test_cut_keeps_tail_steps_after_the_first_success():
     eps, lengths = onpolicy.cut(trace, tail=3)
     np.testing.assert_array_equal(lengths, [9, 20, 20])  # steps 0..5 and 3 more; clipped; never: whole
     assert "success" not in eps and eps["pose"].shape == (3, 20, 1)
+
+
+def test_cut_strides_frames_and_lengths():
+    success = np.zeros((2, 10), bool)
+    success[0, 3:] = True  # 3 + 1 + tail 2 = 6 steps: 0 2 4 kept
+    trace = {"success": success, "pose": np.arange(20.0).reshape(2, 10, 1)}
+    eps, lengths = onpolicy.cut(trace, tail=2, every=2)
+    np.testing.assert_array_equal(lengths, [3, 5])
+    np.testing.assert_array_equal(eps["pose"][0, :3, 0], [0, 2, 4])
