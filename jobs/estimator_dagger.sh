@@ -9,7 +9,7 @@
 # records the state policy's own episodes; with EST0 empty, estimator 0 is first trained on those frames.
 #   bash jobs/estimator_dagger.sh
 #   TASK=four bash jobs/estimator_dagger.sh      # assets/policy_four_state; every EVERY-th frame of 60 s episodes
-#   TASK=four DEMOS=4 DEMO_S=50 ONPOLICY=4 STATE_EPS=4 RESETS=8 STEPS=4 HELD=1 ALL_EPISODES=4 ITERS=1 EP_S=3 SLACK=900 \
+#   TASK=four DEMOS=4 DEMO_S=50 ONPOLICY=4 STATE_EPS=4 RESETS=8 STEPS=4 HELD=1 ALL_EPISODES=4 ITERS=1 EP_S=3 BATCH=8 NPC=1 SLACK=900 \
 #     DEADLINE=5000 OUT=/tmp/dg R=/tmp/dg/r bash jobs/estimator_dagger.sh   (CPU check)
 # Back in $OUT: log.txt, results.tgz (errors, loss, sweeps), est_<i>.npz (each estimator, 0.75 MB).
 set -u
@@ -24,6 +24,7 @@ else
   STATE_EPS=${STATE_EPS:-256}; ALL_EPISODES=${ALL_EPISODES:-200}; HELD=${HELD:-16}
 fi
 ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
+BATCH=${BATCH:-128}; NPC=${NPC:-20}
 EPISODES=${EPISODES:-100}; PROBE=${PROBE:-assets/probe_small/probe.npz}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 pack_estimators() { cp $R/est_*.npz $OUT/ 2>/dev/null; true; }
@@ -35,7 +36,7 @@ onpolicy() {  # onpolicy POLICY EPISODES SEED OUT [flags]
     --batch $2 --seed $3 --every $EVERY ${EP_S:+--seconds $EP_S} --out $4 "${@:5}"; }
 train() {  # train OUT INIT_FLAGS...: the estimator on every set so far
   run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS \
-    --every $EVERY --steps $STEPS --batch 128 --lr 5e-4 --steps-per-call 20 --max-seconds $TRAIN_S "${@:2}" \
+    --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S "${@:2}" \
     --compose $POLICY --out $1; }
 measure() {  # measure POLICY OUT: f = 0 over the four conditions
   [ -f $2/results.json ] && return

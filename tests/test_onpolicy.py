@@ -1,10 +1,13 @@
 """On-policy frames: each record pairs the observation a step acted on with that step's action, and an
 episode is cut `tail` steps after its first success."""
 
+from pathlib import Path
 from types import SimpleNamespace as NS
 
 import jax
+import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from ptejax import onpolicy
 
@@ -47,3 +50,28 @@ def test_cut_strides_frames_and_lengths():
     eps, lengths = onpolicy.cut(trace, tail=2, every=2)
     np.testing.assert_array_equal(lengths, [3, 5])
     np.testing.assert_array_equal(eps["pose"][0, :3, 0], [0, 2, 4])
+
+
+@pytest.mark.e2e
+def test_collected_frames_replay_through_the_env(tmp_path):
+    """A written on-policy dataset: step 0 is the reset of episode i's key and condition, and replaying its
+    recorded actions through env.step from there gives its recorded states (the action of step t was taken on
+    the observation of step t)."""
+    from ptejax import data, env
+    root = Path(__file__).resolve().parent.parent
+    onpolicy.collect(tmp_path / "d", root / "assets" / "policy", episodes=4, seed=7, batch=4, image_hw=(16, 16),
+                     seconds=0.5, progress=False)
+    ds = data.load(tmp_path / "d")
+    assert list(ds.lengths) == [10] * 4 and ds.manifest["config"]["collector"]["kind"] == "closed_loop"
+    sys = env.make(env.EnvConfig(task="single", image_hw=(16, 16), max_seconds=0.5))
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    for i in (0, 3):
+        s = reset(sys, jax.random.fold_in(jax.random.PRNGKey(7), i), jnp.int32(i % 4))
+        t0 = ds.starts[i]
+        np.testing.assert_array_equal(ds.arrays["images"][t0], np.asarray(s.obs["images"]))
+        for t in range(9):
+            np.testing.assert_allclose(ds.arrays["state"][t0 + t], np.asarray(s.obs["state"]), atol=1e-4)
+            pose, want = ds.arrays["pose"][t0 + t], np.asarray(s.obs["pose"])  # the arms move ~1 cm a step
+            np.testing.assert_allclose(pose[[0, 1, 2, 13, 14, 15]], want[[0, 1, 2, 13, 14, 15]], atol=1e-4)
+            np.testing.assert_allclose(pose, want, atol=1e-3)  # batched and single steps differ by float error
+            s = step(sys, s, jnp.asarray(ds.arrays["action"][t0 + t]))
