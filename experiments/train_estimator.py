@@ -30,7 +30,8 @@ def parse(argv=None):
     p.add_argument("--held", type=int, default=8, help="the last dataset's last HELD episodes are held out")
     p.add_argument("--resets", type=int, default=0, help="fresh resets added to the training frames")
     p.add_argument("--every", type=int, default=1,
-                   help="keep every EVERY-th frame of each episode (long four-block episodes; held-out ones too)")
+                   help="keep every EVERY-th control step of each episode (long four-block episodes; held-out ones too; "
+                        "a set recorded with collect_onpolicy.py --every is strided only by what is left)")
     p.add_argument("--like", default="small", choices=sorted(act.PRESETS), help="the backbone layout of this preset")
     p.add_argument("--init-backbone", default=None, metavar="PROBE", help="start the backbone from a saved probe")
     p.add_argument("--init-from", default=None, metavar="ESTIMATOR",
@@ -55,11 +56,17 @@ def parse(argv=None):
     return args, ecfg
 
 
+def stride(path, every: int) -> int:
+    """The load stride that leaves `path` at every `every`-th control step (a set recorded strided keeps its own)."""
+    recorded = int(data.read_manifest(Path(path))["config"].get("collector", {}).get("every", 1))
+    return max(1, every // recorded)
+
+
 def main(argv=None):
     args, ecfg = parse(argv)
     t0 = time.time()
     deadline = None if args.max_seconds is None else t0 + args.max_seconds
-    *train_sets, ds = [data.load(d, keys=["state", "images"], every=args.every) for d in args.data]
+    *train_sets, ds = [data.load(d, keys=["state", "images"], every=stride(d, args.every)) for d in args.data]
     seeds = [o.manifest["config"]["collector"]["seed"] for o in train_sets + [ds]]
     m = ds.manifest["config"]
     if len(ds.lengths) < args.held or (len(ds.lengths) == args.held and not train_sets):
