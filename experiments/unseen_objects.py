@@ -32,7 +32,7 @@ def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
     lanes = np.arange(len(args.f) * args.episodes_run)
     f_lane, ep = np.repeat(args.f, args.episodes_run), lanes % args.episodes_run
     keys = sweep.episode_keys(args.seed, ep)
-    pos, yaw = objects.layouts(jax.random.PRNGKey(args.seed + 1), args.episodes_run, shape.half[2])
+    pos, yaw = objects.layouts(jax.random.PRNGKey(args.seed + 1), args.episodes_run, shape.half[2], args.layout)
     outs = []
     for s in range(0, len(lanes), args.batch_run):
         idx = np.minimum(np.arange(s, s + args.batch_run), len(lanes) - 1)
@@ -41,30 +41,39 @@ def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
             sys_, spec, params, norm, np.asarray(keys)[idx], e % 4, executor.lanes(f_lane[idx], args.m),
             sys_.cfg.max_steps, mcfg, starts=(np.asarray(pos)[e], np.asarray(yaw)[e]))))
     out = {k: np.concatenate([o[k] for o in outs])[:len(lanes)] for k in outs[0]}
+    x0 = np.asarray(pos)[ep, 0, 0]
     return out | {"episode": ep, "f": f_lane, "object": np.full(len(lanes), name),  # f: out's is [arm, grip]
-                  "box_colour": objects.box_colour(out["box"][:, 0], out["swapped"])}
+                  "box_colour": objects.box_colour(out["box"][:, 0], out["swapped"]), "x0": x0,
+                  "near_box": objects.near_box(out["box"][:, 0], x0)}
 
 
 def table(results: dict, fs: list[int]) -> list[dict]:
-    """Counts of the box each object went to, per f, beside the paper's choice."""
+    """Counts of the box each object went to, per f, beside the paper's choice; two exact binomial tests
+    over the episodes that reached a box: the colour of the box (p_colour, against 1/2) and whether it
+    was the box on the object's own side of the table (p_side: a policy that sorts by where, not what)."""
     rows = []
     for name, out in results.items():
         for f in fs:
             sel = out["f"] == f
             counts = {b: int((out["box_colour"][sel] == b).sum()) for b in objects.BOXES}
             fails = metrics.counts(out["class"][sel & (out["box_colour"] == "none")])
+            boxed, near = counts["yellow"] + counts["blue"], int(out["near_box"][sel].sum())
             rows.append({"object": name, "colour": objects.OBJECTS[name][1], "studs": objects.OBJECTS[name][0].studs, "f": f,
                          "episodes": int(sel.sum()), **{f"{b}_box": c for b, c in counts.items()},
                          "paper_box": objects.OBJECTS[name][2],
+                         "p_colour": io.binomial_p(counts["yellow"], boxed) if boxed else None,
+                         "near_box": near, "p_side": io.binomial_p(near, boxed) if boxed else None,
                          **{f"none_{k}": v for k, v in fails.items() if k != "success"}})
     return rows
 
 
 def print_table(rows: list[dict]) -> None:
     """One line per (object, f)."""
-    print(f"{'object':>20} {'f':>3} | {'yellow box':>10} {'blue box':>9} {'neither':>8} | paper")
+    print(f"{'object':>20} {'f':>3} | {'yellow box':>10} {'blue box':>9} {'neither':>8} {'p colour':>8} | "
+          f"{'own side':>8} {'p side':>7} | paper")
     for r in rows:
-        print(f"{r['object']:>20} {r['f']:>3} | {r['yellow_box']:>10} {r['blue_box']:>9} {r['none_box']:>8} | "
+        print(f"{r['object']:>20} {r['f']:>3} | {r['yellow_box']:>10} {r['blue_box']:>9} {r['none_box']:>8} "
+              f"{sweep.fmt(r['p_colour'], '.3g'):>8} | {r['near_box']:>8} {sweep.fmt(r['p_side'], '.3g'):>7} | "
               f"{r['paper_box']} box")
 
 
@@ -95,7 +104,7 @@ def object_video(name: str, loaded, cfg: env.EnvConfig, args, out: Path) -> None
     shape, color, _ = objects.OBJECTS[name]
     sys_ = objects.object_sys(cfg, shape, color)
     key = sweep.episode_keys(args.seed, [0])[0]
-    pos, yaw = objects.layouts(jax.random.PRNGKey(args.seed + 1), 1, shape.half[2])
+    pos, yaw = objects.layouts(jax.random.PRNGKey(args.seed + 1), 1, shape.half[2], args.layout)
     spec = rollout.PolicySpec(act_cfg=act_cfg)
     carry = jax.jit(lambda k, p, y: rollout.init(sys_, spec, k, 0, (p, y)))(key, pos[0], yaw[0])
     aux = (params, norm, jax.tree.map(lambda x: x[0], executor.lanes([args.f[0]], args.m)))
@@ -114,6 +123,8 @@ def parse():
     p.add_argument("--m", type=float, default=0.05)
     p.add_argument("--seconds", type=float, default=30.0, help="episode length (s)")
     p.add_argument("--batch", type=int, default=256, help="lanes per jitted batch (a multiple of the device count)")
+    p.add_argument("--layout", default="four", choices=objects.LAYOUTS,
+                   help="where objects start: four-block slots (the paper's scene) or a single block's region")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--videos", type=int, default=len(objects.OBJECTS), help="videos of the first N objects (0: none)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
@@ -148,7 +159,8 @@ def write(outdir: Path, args, results: dict, rows: list[dict], walls: dict) -> N
     io.write_json(outdir / "results.json", {"config": config, "table": rows})
     io.write_csv(outdir / "table.csv", rows)
     eps = [{"object": str(o["object"][i]), "f": int(o["f"][i]), "episode": int(o["episode"][i]),
-            "condition": int(o["condition"][i]), "box": str(o["box_colour"][i]),
+            "condition": int(o["condition"][i]), "box": str(o["box_colour"][i]), "x0": float(o["x0"][i]),
+            "near_box": bool(o["near_box"][i]),
             "class": metrics.CLASSES[int(o["class"][i])], "stalled": bool(o["stalled"][i]),
             "grasp_drop": bool(o["grasp_drop"][i]), "off_table": bool(o["off_table"][i]),
             "ejected": bool(o["ejected"][i]), "blowup": bool(o["blowup"][i])}

@@ -245,13 +245,16 @@ def make(cfg: EnvConfig = EnvConfig()) -> Sys:
 
 # ----------------------------------------------------------------------------- reset
 
+SINGLE_X, SINGLE_Y = (0.14, 0.24), (-0.10, 0.06)  # a single block's start: |x| (on its box's side) and y, m
+
+
 def _sample_single(key: jax.Array, swapped: jax.Array):
     """One block of random colour, on the side of its own box."""
     kc, kx, ky, kr = jax.random.split(key, 4)
     color = jax.random.bernoulli(kc).astype(jnp.int32)[None]  # (1,)
     s = side_sign(box_side(color, swapped))
-    x = s * jax.random.uniform(kx, (1,), minval=0.14, maxval=0.24)
-    y = jax.random.uniform(ky, (1,), minval=-0.10, maxval=0.06)
+    x = s * jax.random.uniform(kx, (1,), minval=SINGLE_X[0], maxval=SINGLE_X[1])
+    y = jax.random.uniform(ky, (1,), minval=SINGLE_Y[0], maxval=SINGLE_Y[1])
     yaw = jax.random.uniform(kr, (1,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
     return color, jnp.stack([x, y], -1), yaw
 

@@ -79,6 +79,14 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return max(0.0, c - h), min(1.0, c + h)
 
 
+def binomial_p(k: int, n: int, p: float = 0.5) -> float:
+    """Exact two-sided binomial test: the chance of an outcome no likelier than k of n under rate p."""
+    if not 0 <= k <= n or not 0 < p < 1:
+        raise ValueError(f"binomial_p: need 0 <= k <= n and 0 < p < 1, got k={k}, n={n}, p={p}")
+    pmf = [math.comb(n, i) * p ** i * (1 - p) ** (n - i) for i in range(n + 1)]
+    return min(1.0, sum(q for q in pmf if q <= pmf[k] * (1 + 1e-9)))
+
+
 def _default(x):
     """JSON for numpy scalars/arrays and dataclasses."""
     import dataclasses

@@ -54,14 +54,31 @@ def object_sys(cfg: env.EnvConfig, shape: scene.BlockShape, color: str) -> env.S
     return dataclasses.replace(base, model=mjx.put_model(model), rgba=jnp.asarray(rgba), idx=idx)
 
 
-def layouts(key: jax.Array, n: int, half_z: float) -> tuple[jax.Array, jax.Array]:
-    """n starts: a random four-block slot, jittered as env._sample_four does, and a random yaw."""
+LAYOUTS = ("four", "single")
+
+
+def layouts(key: jax.Array, n: int, half_z: float, layout: str = "four") -> tuple[jax.Array, jax.Array]:
+    """n starts with a random yaw: "four", a random four-block slot jittered as env._sample_four does;
+    "single", where a single block starts (env.SINGLE_X, SINGLE_Y), on a random side (the colour is unknown)."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout {layout!r}: allowed {list(LAYOUTS)}")
     ks, kj, kr = jax.random.split(key, 3)
-    gx, gy = jnp.meshgrid(jnp.array([-0.21, -0.075, 0.075, 0.21]), jnp.array([-0.075, 0.07]))
-    slots = jnp.stack([gx.ravel(), gy.ravel()], -1)  # (8, 2)
-    xy = slots[jax.random.randint(ks, (n,), 0, 8)] + jax.random.uniform(kj, (n, 2), minval=-0.015, maxval=0.015)
+    if layout == "four":
+        gx, gy = jnp.meshgrid(jnp.array([-0.21, -0.075, 0.075, 0.21]), jnp.array([-0.075, 0.07]))
+        slots = jnp.stack([gx.ravel(), gy.ravel()], -1)  # (8, 2)
+        xy = slots[jax.random.randint(ks, (n,), 0, 8)] + jax.random.uniform(kj, (n, 2), minval=-0.015, maxval=0.015)
+    else:
+        side = jnp.where(jax.random.bernoulli(ks, shape=(n,)), 1.0, -1.0)
+        u = jax.random.uniform(kj, (n, 2))
+        lo, hi = jnp.array([env.SINGLE_X[0], env.SINGLE_Y[0]]), jnp.array([env.SINGLE_X[1], env.SINGLE_Y[1]])
+        xy = (lo + u * (hi - lo)) * jnp.stack([side, jnp.ones(n)], -1)  # (n, 2)
     pos = jnp.concatenate([xy, jnp.full((n, 1), half_z + 1e-4)], -1)[:, None]  # (n, 1, 3)
     return pos, jax.random.uniform(kr, (n, 1), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+
+
+def near_box(box: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Per episode: whether the box reached (0 right, 1 left, -1 none) is the one on the object's side of the table."""
+    return (box >= 0) & ((box == 0) == (x > 0))
 
 
 def box_colour(box: np.ndarray, swapped: np.ndarray) -> np.ndarray:

@@ -1,4 +1,5 @@
 """Result writers: atomic files and the Wilson interval."""
+import itertools
 import json
 import math
 
@@ -17,6 +18,19 @@ def test_wilson_matches_its_defining_inequality():
         assert lo == pytest.approx(max(inside.min(), 0.0), abs=1e-4)
         assert hi == pytest.approx(min(inside.max(), 1.0), abs=1e-4)
     assert io.wilson(0, 0) == (0.0, 1.0)
+
+
+def test_binomial_p_against_hand_counts_and_enumeration():
+    assert io.binomial_p(8, 10) == pytest.approx(2 * (45 + 10 + 1) / 1024)  # P(X >= 8) twice, by symmetry
+    assert io.binomial_p(5, 10) == pytest.approx(1.0) and io.binomial_p(0, 6) == pytest.approx(2 / 64)
+    n, p = 12, 0.3  # asymmetric: every one of the 2^n sequences, grouped by its count of ones
+    seqs = np.array(list(itertools.product([0, 1], repeat=n)))
+    prob = np.prod(np.where(seqs == 1, p, 1 - p), axis=1)
+    count_p = np.array([prob[seqs.sum(1) == i].sum() for i in range(n + 1)])
+    for k in (0, 2, 4, 7, 12):
+        assert io.binomial_p(k, n, p) == pytest.approx(count_p[count_p <= count_p[k] * (1 + 1e-9)].sum())
+    with pytest.raises(ValueError, match="k=11, n=10"):
+        io.binomial_p(11, 10)
 
 
 def test_failed_write_leaves_the_old_file(tmp_path):

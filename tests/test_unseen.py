@@ -40,6 +40,22 @@ def test_starts_are_on_the_table_centre_not_over_a_box():
     assert not np.any(np.asarray(jax.vmap(lambda p: tasks.in_box(p, 0.0))(pos)))
 
 
+def test_single_layout_starts_where_a_single_block_does_on_either_side():
+    half_z = unseen.OBJECTS["purple_2stud"][0].half[2]
+    pos, _ = unseen.layouts(jax.random.PRNGKey(1), 256, half_z, "single")
+    x, y = np.asarray(pos)[:, 0, 0], np.asarray(pos)[:, 0, 1]
+    assert np.all((np.abs(x) >= env.SINGLE_X[0]) & (np.abs(x) <= env.SINGLE_X[1]))
+    assert np.all((y >= env.SINGLE_Y[0]) & (y <= env.SINGLE_Y[1]))
+    assert 0.4 < np.mean(x > 0) < 0.6  # the side says nothing of the colour
+    with pytest.raises(ValueError, match="'ring'"):
+        unseen.layouts(jax.random.PRNGKey(1), 4, half_z, "ring")
+
+
+def test_near_box_is_the_box_on_the_objects_side():
+    box, x = np.array([0, 0, 1, 1, -1, -1]), np.array([0.2, -0.2, 0.2, -0.2, 0.2, -0.2])
+    assert unseen.near_box(box, x).tolist() == [True, False, False, True, False, False]
+
+
 @pytest.mark.slow
 @pytest.mark.e2e
 def test_released_unseen_object_lands_in_the_box_below():
