@@ -6,7 +6,7 @@
 Each RUN is a sweep_f output folder (its table.csv); LABEL names its curve (runs with one label, e.g.
 a sweep split by f across processes, make one curve). Writes OUT/table.csv
 (label, run, f, episodes, success with its 95 % Wilson interval, time of successes, speed-up over
-the run's own f = 0) and OUT/sweeps.png (success with intervals, time of successes).
+the smallest f of its label) and OUT/sweeps.png (success with intervals, time of successes).
 """
 from __future__ import annotations
 
@@ -65,6 +65,9 @@ def main():
             p.error(f"--runs {run}: no rows of variant {args.variant!r}")
         curves[label or run] = sorted(curves.get(label or run, []) + rows, key=lambda r: r["f"])  # a label may span runs
         table += [{"label": label or run, "run": run, **r} for r in rows]
+    for row in table:  # the speed-up over the curve's smallest f, which may come from another run of its label
+        first = curves[row["label"]][0]["time_mean_s"]
+        row["speedup"] = first / row["time_mean_s"] if first and row["time_mean_s"] else None
     out = Path(args.out)
     io.write_csv(out / "table.csv", table)
     plot(curves, out / "sweeps.png")
