@@ -41,7 +41,7 @@ train() {  # train OUT INIT_FLAGS...: the estimator on every set so far
 measure() {  # measure POLICY OUT: f = 0 over the four conditions
   [ -f $2/results.json ] && return
   if [ $TASK = four ]; then run $(( 100 + SLACK )) python experiments/four_block.py --policy $1 --f 0 --sweep \
-      --episodes $ALL_EPISODES --batch $ALL_EPISODES ${EP_S:+--seconds $EP_S} --video-f --full --out $2
+      --episodes $ALL_EPISODES --batch $ALL_EPISODES --expert-episodes 0 ${EP_S:+--seconds $EP_S} --video-f --full --out $2
   else run $(( 50 + SLACK )) python experiments/sweep_f.py --policy $1 --f 0 --episodes $ALL_EPISODES \
       --condition all --videos 0 --full --out $2; fi; }
 [ -f $D/manifest.json ] || run $(( 100 + SLACK )) python experiments/collect_demos.py --task $TASK --episodes $DEMOS \
