@@ -10,6 +10,7 @@
 #     HELD=0 CMP_EPISODES=0 bash jobs/four_state.sh   (continue the shipped policy on more demos; best by success)
 #   DEMOS=4 DEMO_S=40 STEPS=4 BATCH=8 NPC=2 TRAIN_S=200 EPISODES=2 F="0" SWEEP="" CMP_EPISODES=2 HELD=2 \
 #     CMP_METHODS="pte:f=0" EVAL_S=2 DEADLINE=1500 OUT=/tmp/fs R=/tmp/fs/r bash jobs/four_state.sh   (CPU check)
+# Each stage is skipped when its output is there, so a second call on the same machine resumes.
 # Back in $OUT: log.txt, results.tgz (per variant: loss.csv, config.json, start.json, the evaluations' tables),
 # four_state_<variant>.npz (the best checkpoint by closed-loop success when --eval-every is among the flags).
 set -u
@@ -27,17 +28,17 @@ flags() { [[ $1 == *:* ]] && echo ${1#*:} | tr , ' '; true; }
 ship() { local c=$R/$1/ckpt_best; [ -f $c/ckpt.npz ] || c=$R/$1/ckpt; [ -f $c/ckpt.npz ] && python -c \
   "from ptejax import policy; policy.export('$c', '$OUT/four_state_$1.npz', half=True)" && log "exported $c"; }
 
-run 240 python experiments/collect_demos.py --task four --episodes $DEMOS --batch $(( DEMOS < 1000 ? DEMOS : 1000 )) --state-only \
+[ -f $R/demos/manifest.json ] || run 240 python experiments/collect_demos.py --task four --episodes $DEMOS --batch $(( DEMOS < 1000 ? DEMOS : 1000 )) --state-only \
     --seed $DSEED --seconds $DEMO_S --out $R/demos
 [ -f $R/demos/manifest.json ] || { log "no demonstrations: stop"; exit 1; }
 for v in $VARIANTS; do  # side by side on the one GPU: the small models leave it mostly idle
-  run $(( TRAIN_S + 60 )) python experiments/train_act.py --data $R/demos --out $R/$(name $v) --preset small \
+  [ -f $OUT/four_state_$(name $v).npz ] || run $(( TRAIN_S + 60 )) python experiments/train_act.py --data $R/demos --out $R/$(name $v) --preset small \
       --state-only $(flags $v) --steps $STEPS --batch $BATCH --lr $LR --steps-per-call $NPC --log-every 100 \
       --ckpt-every 1000 --max-seconds $TRAIN_S ${INIT:+--init-from $INIT} --eval-episodes $EVAL_EPISODES \
-      --eval-seconds $EVAL_S --no-progress &
+      --eval-seconds $EVAL_S --resume --no-progress &
 done
 wait
-for v in $VARIANTS; do ship $(name $v); done
+for v in $VARIANTS; do [ -f $OUT/four_state_$(name $v).npz ] || ship $(name $v); done
 ls $OUT/four_state_*.npz >/dev/null 2>&1 || { log "no policy: stop"; exit 1; }
 [ $HELD -gt 0 ] && run 120 python experiments/collect_demos.py --task four --episodes $HELD --batch $HELD --state-only \
     --seed $(( DSEED + 12345 )) --seconds $DEMO_S --out $R/held
@@ -45,7 +46,7 @@ for v in $VARIANTS; do
   n=$(name $v)
   [ -f $R/held/manifest.json ] && [ $HELD -gt 0 ] && run 60 python tools/heldout_l1.py --policy $OUT/four_state_$n.npz --data $R/held \
       --first-seconds 2.5 --out $R/$n/start.json
-  run 300 python experiments/four_block.py --policy $OUT/four_state_$n.npz --f $F ${SWEEP:+--sweep $SWEEP} \
+  [ -f $R/$n/four_block/results.json ] || run 300 python experiments/four_block.py --policy $OUT/four_state_$n.npz --f $F ${SWEEP:+--sweep $SWEEP} \
       --episodes $EPISODES --seconds $EVAL_S ${EXPERT_EPISODES:+--expert-episodes $EXPERT_EPISODES} --video-f --full \
       --out $R/$n/four_block &
 done
