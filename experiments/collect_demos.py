@@ -42,6 +42,8 @@ def main():
                    help="episode horizon (default: the env's, 15 s single / 75 s four); the demonstrator's "
                         "episodes that do not finish inside it are dropped, and a shorter one renders less")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--block-order", default="visual", choices=env.BLOCK_ORDERS,
+                   help="how the four blocks are numbered, i.e. sorted (random: the order before 2026-12-22)")
     p.add_argument("--out", required=True)
     expert.add_arguments(p)
     args = p.parse_args()
@@ -50,7 +52,8 @@ def main():
         ecfg = expert.from_arguments(args.task, args)
         manifest = collect.collect(args.out, args.task, args.episodes, args.seed, args.batch,
                                    None if args.state_only else parse_hw(args.image_size), ecfg,
-                                   args.seconds, extra_config={"collector_cli": vars(args)}, supersample=args.supersample)
+                                   args.seconds, extra_config={"collector_cli": vars(args)}, supersample=args.supersample,
+                                   block_order=args.block_order)
     except ValueError as e:
         p.error(str(e))
     stats = manifest["config"]["stats"]

@@ -26,9 +26,9 @@ from ptejax import four_block as fb
 
 
 def run_expert(episodes: int, seed: int, batch: int, mcfg: metrics.MetricsConfig,
-               seconds: float | None) -> tuple[dict, float]:
+               seconds: float | None, block_order: str = "visual") -> tuple[dict, float]:
     """The demonstrator on episodes 0..episodes-1 (its own key convention), with failure records."""
-    sys_ = env.make(env.EnvConfig(task="four", max_seconds=seconds))
+    sys_ = env.make(env.EnvConfig(task="four", max_seconds=seconds, block_order=block_order))
     ecfg = expert.ExpertConfig.for_task("four")
     ep = np.arange(episodes)
     run = lambda k, c: rollout_metrics.expert_episodes(sys_, jnp.asarray(k), jnp.asarray(c), sys_.cfg.max_steps,
@@ -55,6 +55,8 @@ def parse():
     p.add_argument("--conflict-s", type=float, default=metrics.MetricsConfig.conflict_s)
     p.add_argument("--seconds", type=float, default=None, help="episode length (default: the env's, 75 s)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--block-order", default="visual", choices=env.BLOCK_ORDERS,
+                   help="how the blocks are numbered at reset (random: the order before 2026-12-22)")
     p.add_argument("--video-f", type=int, nargs="*", default=None,
                    help="one video per f (default: the first two f; no values: no videos)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
@@ -91,12 +93,14 @@ def main():
     fs, episodes, n_exp = sizes(args)
     batch = device_batch(args.batch, len(fs) * episodes)
     mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
-    out, wall, sys_ = fb.run_policy(policy.load(args.policy), fs, episodes, args.m, args.seed, batch, mcfg, args.seconds)
+    out, wall, sys_ = fb.run_policy(policy.load(args.policy), fs, episodes, args.m, args.seed, batch, mcfg, args.seconds,
+                                   args.block_order)
     print(f"{len(out['f'])} policy episodes x {sys_.cfg.max_steps} steps in {wall:.0f} s incl. compile "
           f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")
     demo, demo_out, demo_wall = None, None, 0.0
     if n_exp:
-        demo_out, demo_wall = run_expert(n_exp, args.seed, device_batch(args.batch, n_exp), mcfg, args.seconds)
+        demo_out, demo_wall = run_expert(n_exp, args.seed, device_batch(args.batch, n_exp), mcfg, args.seconds,
+                                         args.block_order)
         demo = fb.summarise(demo_out, np.ones(n_exp, bool)) | {"plan_mean_s": float(demo_out["plan_s"].mean())}
         print(f"{n_exp} demonstrator episodes in {demo_wall:.0f} s")
     rows = fb.table(out, fs)

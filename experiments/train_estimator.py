@@ -68,6 +68,8 @@ def main(argv=None):
     deadline = None if args.max_seconds is None else t0 + args.max_seconds
     *train_sets, ds = [data.load(d, keys=["state", "images"], every=stride(d, args.every)) for d in args.data]
     seeds = [o.manifest["config"]["collector"]["seed"] for o in train_sets + [ds]]
+    # Datasets written before the env numbered blocks visually record no order: theirs was random.
+    labels = estimator.label_order(o.manifest["config"].get("block_order", "random") for o in train_sets + [ds])
     m = ds.manifest["config"]
     if len(ds.lengths) < args.held or (len(ds.lengths) == args.held and not train_sets):
         raise ValueError(f"--held {args.held}: {args.data[-1]} has {len(ds.lengths)} episodes and nothing else is "
@@ -90,8 +92,9 @@ def main(argv=None):
         sys = env.make(env.EnvConfig(task=task, image_hw=hw, image_supersample=ss))
         r_img, r_state = probe.frames(sys, jax.random.split(jax.random.PRNGKey(args.seed + 1), args.resets), batch=256)
         images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
-    state, held_state = estimator.canonical(state, n_blocks), estimator.canonical(held_state, n_blocks)
-    print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets), "
+    if labels == "canonical":
+        state, held_state = estimator.canonical(state, n_blocks), estimator.canonical(held_state, n_blocks)
+    print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets), blocks labelled in {labels} order, "
           f"{len(held_state)} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
     norm = estimator.state_norm(state)
     init = None if args.init_backbone is None else {"backbone": probe.backbone_params(args.init_backbone, cfg)}
@@ -106,7 +109,7 @@ def main(argv=None):
     errs = estimator.errors(pred, held_state, ds.starts[-args.held:] - cut, ds.lengths[-args.held:], n_blocks)
     out = Path(args.out)
     report = {"held_episodes": args.held, "train_episodes": n_eps, "train_resets": args.resets,
-              "train_frames": len(images), "steps": res["steps"], **errs}
+              "train_frames": len(images), "steps": res["steps"], "block_labels": labels, **errs}
     estimator.save(out / "estimator.npz", res["params"], cfg, norm, report)
     io.write_json(out / "errors.json", report)
     io.write_csv(out / "loss.csv", [{"step": (i + 1) * ecfg.steps_per_call, "loss": v} for i, v in enumerate(res["loss"])])

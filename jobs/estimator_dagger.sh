@@ -9,6 +9,7 @@
 # records the state policy's own episodes; with EST0 empty, estimator 0 is first trained on those frames.
 #   bash jobs/estimator_dagger.sh
 #   TASK=four bash jobs/estimator_dagger.sh      # assets/policy_four_state; every EVERY-th frame of 60 s episodes
+#   TASK=four DEMOS=0 STATE_EPS=160 bash jobs/estimator_dagger.sh   # no demonstrations: the state policy's own episodes
 #   TASK=four DEMOS=4 DEMO_S=50 ONPOLICY=4 STATE_EPS=4 RESETS=8 STEPS=4 HELD=1 ALL_EPISODES=4 ITERS=1 EP_S=3 BATCH=8 NPC=1 SLACK=900 \
 #     DEADLINE=5000 OUT=/tmp/dg R=/tmp/dg/r bash jobs/estimator_dagger.sh   (CPU check)
 # Back in $OUT: log.txt, results.tgz (errors, loss, sweeps), est_<i>.npz (each estimator, 0.75 MB).
@@ -24,7 +25,7 @@ else
   STATE_EPS=${STATE_EPS:-256}; ALL_EPISODES=${ALL_EPISODES:-200}; HELD=${HELD:-16}
 fi
 ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
-BATCH=${BATCH:-128}; NPC=${NPC:-20}
+BATCH=${BATCH:-128}; NPC=${NPC:-20}; IMAGE_SIZE=${IMAGE_SIZE:-64x48}
 EPISODES=${EPISODES:-100}; PROBE=${PROBE:-assets/probe_small/probe.npz}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 pack_estimators() { cp $R/est_*.npz $OUT/ 2>/dev/null; true; }
@@ -44,14 +45,15 @@ measure() {  # measure POLICY OUT: f = 0 over the four conditions
       --episodes $ALL_EPISODES --batch $ALL_EPISODES --expert-episodes 0 ${EP_S:+--seconds $EP_S} --video-f --full --out $2
   else run $(( 50 + SLACK )) python experiments/sweep_f.py --policy $1 --f 0 --episodes $ALL_EPISODES \
       --condition all --videos 0 --full --out $2; fi; }
-[ -f $D/manifest.json ] || run $(( 100 + SLACK )) python experiments/collect_demos.py --task $TASK --episodes $DEMOS \
+[ $DEMOS -eq 0 ] || [ -f $D/manifest.json ] || run $(( 100 + SLACK )) python experiments/collect_demos.py --task $TASK --episodes $DEMOS \
   --batch $(( DEMOS < 500 ? DEMOS : 500 )) --seed 0 ${DEMO_S:+--seconds $DEMO_S} --out $D
 [ $CLASSIC -gt 0 ] && { [ -f $DC/manifest.json ] || run $(( 50 + SLACK )) python experiments/collect_demos.py \
   --task $TASK --demonstrator classic --episodes $CLASSIC --batch $CLASSIC --seed 1 --out $DC; }
-[ -f $D/manifest.json ] || { log "no demonstrations: stop"; exit 1; }
-hw=$(python -c "import json; c = json.load(open('$D/manifest.json'))['config']; print('%dx%d' % tuple(c['image_hw'][::-1]))")
+[ $DEMOS -eq 0 ] || [ -f $D/manifest.json ] || { log "no demonstrations: stop"; exit 1; }
+hw=$IMAGE_SIZE; [ $DEMOS -eq 0 ] || \
+  hw=$(python -c "import json; c = json.load(open('$D/manifest.json'))['config']; print('%dx%d' % tuple(c['image_hw'][::-1]))")
 onpolicy $POLICY $STATE_EPS 99 $R/onpolicy_state --image-size $hw
-sets="$R/onpolicy_state $( [ $CLASSIC -gt 0 ] && echo $DC ) $D"
+sets="$R/onpolicy_state $( [ $CLASSIC -gt 0 ] && echo $DC ) $( [ $DEMOS -gt 0 ] && echo $D )"
 if [ ! -f $R/est_0.npz ]; then
   if [ -n "$EST0" ]; then cp $EST0 $R/est_0.npz
   else train $R/train_0 --init-backbone $PROBE; cp $R/train_0/estimator.npz $R/est_0.npz 2>/dev/null

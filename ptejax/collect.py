@@ -36,11 +36,12 @@ def collect_batch(sys, ecfg, seed: int, start: int, batch: int):
 
 def collect(out, task: str, episodes: int, seed: int = 0, batch: int = 256, image_hw=IMAGE_HW,
             ecfg: expert.ExpertConfig | None = None, seconds: float | None = None, progress: bool = True,
-            extra_config: dict | None = None, supersample: int = 1) -> dict:
+            extra_config: dict | None = None, supersample: int = 1, block_order: str = "visual") -> dict:
     """Collect `episodes` demonstrations (multiples of 4) into the dataset folder `out`; returns its manifest.
 
     image_hw None stores no images (supersample: rays per pixel side, render.RenderConfig); ecfg is the demonstrator (None: the task's default, the
-    teleoperator-like one); seconds is the episode horizon (None: the env's); the
+    teleoperator-like one); seconds is the episode horizon (None: the env's); block_order numbers the
+    four blocks (env.BLOCK_ORDERS; the demonstrator sorts in that order); the
     manifest's config records every setting (and `extra_config`) plus a "stats" entry.
     """
     from tqdm import tqdm
@@ -49,7 +50,7 @@ def collect(out, task: str, episodes: int, seed: int = 0, batch: int = 256, imag
         raise ValueError(f"episodes={episodes} and batch={batch} must be positive multiples of 4 "
                          "(four conditions in equal shares)")
     cfg = env.EnvConfig(task=task, image_hw=None if image_hw is None else tuple(image_hw), max_seconds=seconds,
-                        image_supersample=supersample)
+                        image_supersample=supersample, block_order=block_order)
     ecfg = ecfg or expert.ExpertConfig.for_task(task)
     sys = env.make(cfg)
     settings = {"task": task, "episodes": episodes, "seed": seed, "batch": batch, "image_hw": cfg.image_hw,
@@ -57,7 +58,7 @@ def collect(out, task: str, episodes: int, seed: int = 0, batch: int = 256, imag
     writer = data.DatasetWriter(out, {"collector": settings, **(extra_config or {}), "env": repr(cfg),
                                       "expert": repr(ecfg), "ctrl_hz": cfg.ctrl_hz, "chunk_hint": 25,
                                       "state_dim": cfg.state_dim, "image_hw": cfg.image_hw,
-                                      "image_supersample": cfg.image_supersample,
+                                      "image_supersample": cfg.image_supersample, "block_order": cfg.block_order,
                                       "conditions": list(env.CONDITIONS)})
     kept = dropped = 0
     for start in tqdm(range(0, episodes, batch), desc="collect", unit="batch", disable=not progress):

@@ -61,6 +61,16 @@ def physics_kwargs(args) -> dict:
 
 
 BLOCK_FEATURES = 6  # per block in obs["state"]: pos (3), cos 2yaw, sin 2yaw, is_blue
+# How the four blocks are numbered at reset; the demonstrator sorts them in that order. "random" numbers
+# them at random, so which block comes first cannot be seen (a camera policy cannot tell two yellow blocks
+# apart); "visual" numbers them by visual_key, so the order is in the images.
+BLOCK_ORDERS = ("visual", "random")
+
+
+def visual_key(is_blue, x, y):
+    """The visual sorting order of blocks, ascending: yellow before blue, then along x + 0.3 y (the reset's slot
+    grid never ties on it). Works on NumPy and JAX arrays."""
+    return 10.0 * is_blue + x + 0.3 * y
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +90,7 @@ class EnvConfig:
     max_contact_points: int | str | None = "auto"  # MJX keeps the n deepest; "auto": CONTACT_POINTS, None: 64
     substep_unroll: int = 1  # unroll of the substep scan: the same physics, a different GPU program
     rules: tasks.Rules = tasks.Rules()  # thresholds of the task's rules (held, sorted, placed, ...)
+    block_order: str = "visual"  # four blocks numbered as a person would sort them (visual_key), or "random"
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -113,6 +124,8 @@ class EnvConfig:
         s = self.image_supersample
         if not (isinstance(s, numbers.Integral) and not isinstance(s, (bool, np.bool_)) and 1 <= s <= 8):
             raise ValueError(f"image_supersample={s!r}: allowed an int in [1, 8] (rays per pixel side)")
+        if self.block_order not in BLOCK_ORDERS:
+            raise ValueError(f"block_order={self.block_order!r}: allowed {BLOCK_ORDERS}")
         if not isinstance(self.rules, tasks.Rules):
             raise ValueError(f"rules={self.rules!r}: allowed a tasks.Rules")
 
@@ -259,14 +272,17 @@ def _sample_single(key: jax.Array, swapped: jax.Array):
     return color, jnp.stack([x, y], -1), yaw
 
 
-def _sample_four(key: jax.Array, swapped: jax.Array):
-    """Two yellow + two blue blocks in 4 of 8 centre slots, jittered, random yaw."""
+def _sample_four(key: jax.Array, swapped: jax.Array, order: str = "visual"):
+    """Two yellow + two blue blocks in 4 of 8 centre slots, jittered, random yaw; numbered in `order`."""
     kc, ks, kj, kr = jax.random.split(key, 4)
     color = jax.random.permutation(kc, jnp.array([YELLOW, YELLOW, BLUE, BLUE]))
     gx, gy = jnp.meshgrid(jnp.array([-0.21, -0.075, 0.075, 0.21]), jnp.array([-0.075, 0.07]))
     slots = jnp.stack([gx.ravel(), gy.ravel()], -1)  # (8, 2)
     xy = slots[jax.random.permutation(ks, 8)[:4]] + jax.random.uniform(kj, (4, 2), minval=-0.015, maxval=0.015)
     yaw = jax.random.uniform(kr, (4,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+    if order == "visual":
+        i = jnp.argsort(visual_key((color == BLUE).astype(jnp.float32), xy[:, 0], xy[:, 1]))
+        color, xy, yaw = color[i], xy[i], yaw[i]
     return color, xy, yaw
 
 
@@ -306,8 +322,10 @@ def reset(sys: Sys, key: jax.Array, condition: Any = None) -> State:
     kcond, kblocks = jax.random.split(key)
     condition = jax.random.randint(kcond, (), 0, 4) if condition is None else check_condition(condition)
     swapped, lights_off = (condition % 2) == 1, condition >= 2
-    sample = _sample_single if sys.cfg.task == "single" else _sample_four
-    color, xy, yaw = sample(kblocks, swapped)
+    if sys.cfg.task == "single":
+        color, xy, yaw = _sample_single(kblocks, swapped)
+    else:
+        color, xy, yaw = _sample_four(kblocks, swapped, sys.cfg.block_order)
     qpos = _block_qpos(sys.home_qpos, sys.idx, xy, yaw)
     data = mjx.make_data(sys.model).replace(qpos=qpos)
     data = mjx.forward(sys.model, data)

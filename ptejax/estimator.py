@@ -58,18 +58,31 @@ def state_norm(state: np.ndarray) -> dict:
 
 
 def canonical(state: np.ndarray, n_blocks: int) -> np.ndarray:
-    """States (N, S) with their blocks in an order the images show: yellow before blue, then along x + 0.3 y.
+    """States (N, S) with their blocks in an order the images show now (env.visual_key of where they are).
 
-    The env numbers blocks at random, and the cameras cannot tell two blocks of one colour apart, so an
-    estimator is trained to read them in this order (the reset's slot grid never ties on it). A state
-    policy trained on randomly numbered blocks reads any order."""
+    For data of randomly numbered blocks (env block_order "random"): the cameras cannot tell two blocks of
+    one colour apart, so such an estimator reads them in this order. The order changes as blocks move, so a
+    state policy that sorts in index order loses its block mid-episode; data of visually numbered blocks
+    keeps the env's numbering instead (label_order)."""
     if n_blocks == 1:
         return state
     nb = n_blocks * env.BLOCK_FEATURES
     blocks = state[:, :nb].reshape(len(state), n_blocks, env.BLOCK_FEATURES)
-    order = np.argsort(10.0 * blocks[..., 5] + blocks[..., 0] + 0.3 * blocks[..., 1], axis=1, kind="stable")
+    order = np.argsort(env.visual_key(blocks[..., 5], blocks[..., 0], blocks[..., 1]), axis=1, kind="stable")
     blocks = np.take_along_axis(blocks, order[..., None], axis=1)
     return np.concatenate([blocks.reshape(len(state), nb), state[:, nb:]], axis=1)
+
+
+def label_order(block_orders) -> str:
+    """How to label a set of datasets' blocks from their env block orders: "index" (all visual: the env's
+    numbering, which the images show) or "canonical" (all random); a mix is refused."""
+    orders = set(block_orders)
+    if not orders <= set(env.BLOCK_ORDERS):
+        raise ValueError(f"block orders {sorted(orders)}: allowed {env.BLOCK_ORDERS}")
+    if len(orders) > 1:
+        raise ValueError(f"datasets of block orders {sorted(orders)}: one estimator reads one numbering; "
+                         "collect them all with one order")
+    return "index" if orders == {"visual"} else "canonical"
 
 
 def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, state: np.ndarray, norm: dict,

@@ -75,7 +75,8 @@ def collect(out, policy_path, episodes: int, seed: int, batch: int = 128, image_
                 "batch": batch, "f": f, "tail": tail, "every": every, "seconds": seconds, **shown}
     writer = data.DatasetWriter(out, {"collector": settings, "env": repr(ecfg), "ctrl_hz": ecfg.ctrl_hz,
                                       "state_dim": ecfg.state_dim, "image_hw": ecfg.image_hw,
-                                      "image_supersample": ecfg.image_supersample, "conditions": list(env.CONDITIONS)})
+                                      "image_supersample": ecfg.image_supersample, "block_order": ecfg.block_order,
+                                      "conditions": list(env.CONDITIONS)})
     t0, succeeded = time.time(), 0
     for start in tqdm(range(0, episodes, batch), desc="on-policy", unit="batch", disable=not progress):
         ids = np.arange(start, min(start + batch, episodes))
