@@ -102,6 +102,7 @@ def test_nan_action_is_sanitised_and_flagged(single_sys, env_step, state0):
     (dict(image_hw=[48, 64]), r"image_hw=\[48, 64\]: allowed None \(state only\) or a tuple \(H, W\) of ints >= 4"),
     (dict(image_hw=(48.0, 64)), r"image_hw=\(48.0, 64\): allowed"),
     (dict(ctrl_hz=float("nan")), r"ctrl_hz=nan: allowed a float in \[1, 200\]"),
+    (dict(block_order="sorted"), r"block_order='sorted': allowed \('visual', 'random'\)"),
 ])
 def test_hostile_config_is_refused(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -271,3 +272,18 @@ def test_demonstrator_places_the_block(single_sys, demo):
     lag = float(final.placed_time[0] - final.success_time[0])
     assert single_sys.cfg.rules.place_dwell_s - 0.05 <= lag < 1.0, lag
     assert float(final.placed_time[0]) < float(recs["plan_steps"][0]) * single_sys.cfg.ctrl_dt  # before the plan ends
+
+
+@pytest.mark.slow
+def test_four_blocks_are_numbered_in_visual_order(four_sys, resets):
+    """Visual numbering: the same blocks as the random numbering, renumbered by env.visual_key ascending."""
+    keys = jax.random.split(jax.random.PRNGKey(3), 16)
+    shuffled = env.make(env.EnvConfig(task="four", block_order="random"))
+    blocks = lambda s: np.asarray(s.obs["state"])[:, :24].reshape(16, 4, env.BLOCK_FEATURES)
+    vis, rnd = blocks(resets(four_sys, keys, 0)), blocks(resets(shuffled, keys, 0))
+    key = lambda b: env.visual_key(b[..., 5], b[..., 0], b[..., 1])  # (16, 4)
+    assert np.all(np.diff(key(vis), axis=1) > 0)  # ascending
+    assert np.mean(np.any(np.diff(key(rnd), axis=1) < 0, axis=1)) > 0.5  # random numbering is mostly out of order
+    for v, r in zip(vis, rnd):  # the same four blocks (position, yaw, colour), only renumbered
+        np.testing.assert_allclose(v, r[np.argsort(key(r[None])[0])], atol=1e-5)
+    assert np.all(vis[:, :2, 5] == 0) and np.all(vis[:, 2:, 5] == 1)  # yellow first

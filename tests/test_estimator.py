@@ -132,3 +132,12 @@ def test_canonical_reads_same_coloured_blocks_in_one_order():
     np.testing.assert_allclose(got[:, 0], [-0.2, -0.07, 0.07, 0.2])  # within a colour: along x + 0.3 y
     np.testing.assert_array_equal(out[0, 24:], flags)
     np.testing.assert_array_equal(estimator.canonical(states[:, :8], 1), states[:, :8])  # one block: as it is
+
+
+def test_label_order_follows_the_env_numbering():
+    assert estimator.label_order(["visual", "visual"]) == "index"
+    assert estimator.label_order(["random"]) == "canonical"
+    with pytest.raises(ValueError, match="one estimator reads one numbering"):
+        estimator.label_order(["visual", "random"])
+    with pytest.raises(ValueError, match=r"block orders \['sideways'\]: allowed"):
+        estimator.label_order(["sideways"])
