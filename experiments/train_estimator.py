@@ -94,7 +94,12 @@ def main(argv=None):
         images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
     if labels == "canonical":
         state, held_state = estimator.canonical(state, n_blocks), estimator.canonical(held_state, n_blocks)
-    print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets), blocks labelled in {labels} order, "
+    seen = estimator.on_table(state, n_blocks)  # a block fallen off the table is in no image: its frames go
+    n_off = int((~seen).sum())
+    if n_off:
+        images, state = images[seen], state[seen]
+    print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets; {n_off} with a block off the "
+          f"table left out), blocks labelled in {labels} order, "
           f"{len(held_state)} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
     norm = estimator.state_norm(state)
     init = None if args.init_backbone is None else {"backbone": probe.backbone_params(args.init_backbone, cfg)}
@@ -106,10 +111,12 @@ def main(argv=None):
                         deadline=deadline, start=init)
     t_done = time.time() - t0
     pred = estimator.predict(res["params"], cfg, norm, held_images)
-    errs = estimator.errors(pred, held_state, ds.starts[-args.held:] - cut, ds.lengths[-args.held:], n_blocks)
+    errs = estimator.errors(pred, held_state, ds.starts[-args.held:] - cut, ds.lengths[-args.held:], n_blocks,
+                            keep=estimator.on_table(held_state, n_blocks))
     out = Path(args.out)
     report = {"held_episodes": args.held, "train_episodes": n_eps, "train_resets": args.resets,
-              "train_frames": len(images), "steps": res["steps"], "block_labels": labels, **errs}
+              "train_frames": len(images), "train_frames_off_table": n_off, "steps": res["steps"],
+              "block_labels": labels, **errs}
     estimator.save(out / "estimator.npz", res["params"], cfg, norm, report)
     io.write_json(out / "errors.json", report)
     io.write_csv(out / "loss.csv", [{"step": (i + 1) * ecfg.steps_per_call, "loss": v} for i, v in enumerate(res["loss"])])

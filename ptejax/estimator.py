@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, checkpoint, env, optim
+from ptejax import act, checkpoint, env, optim, tasks
 from ptejax.data import STD_FLOOR
 from ptejax.layers import materialize
 
@@ -71,6 +71,16 @@ def canonical(state: np.ndarray, n_blocks: int) -> np.ndarray:
     order = np.argsort(env.visual_key(blocks[..., 5], blocks[..., 0], blocks[..., 1]), axis=1, kind="stable")
     blocks = np.take_along_axis(blocks, order[..., None], axis=1)
     return np.concatenate([blocks.reshape(len(state), nb), state[:, nb:]], axis=1)
+
+
+def on_table(state: np.ndarray, n_blocks: int) -> np.ndarray:
+    """(N,) bool: every block of each state (N, S) is on the table (tasks.off_table; finite). A block that fell off
+    falls on for the rest of its episode (tens of metres below the table in a 60 s one): it is in no image, and
+    its label would swamp the state normalisation, and with it the precision the policy needs."""
+    pos = np.asarray(state)[:, :n_blocks * env.BLOCK_FEATURES].reshape(len(state), n_blocks, env.BLOCK_FEATURES)[..., :3]
+    ok = np.isfinite(pos).all(axis=(1, 2)) & (pos[..., 2] < 1.0).all(axis=1)
+    off = np.asarray(tasks.off_table(tasks.Rules(), np.nan_to_num(pos.reshape(-1, 3)))).reshape(len(pos), n_blocks)
+    return ok & ~off.any(axis=1)
 
 
 def label_order(block_orders) -> str:
@@ -143,9 +153,11 @@ def predict(params, cfg: act.ACTConfig, norm: dict, images: np.ndarray, batch: i
     return out * np.asarray(norm["std"]) + np.asarray(norm["mean"])
 
 
-def errors(pred: np.ndarray, state: np.ndarray, starts: np.ndarray, lengths: np.ndarray, n_blocks: int) -> dict:
+def errors(pred: np.ndarray, state: np.ndarray, starts: np.ndarray, lengths: np.ndarray, n_blocks: int,
+           keep: np.ndarray | None = None) -> dict:
     """How far estimates (N, S) are from the truth over episodes' frames: block position (mm; all, the first
-    block still where it started (within 2 mm) and moved, first steps), yaw (deg), colour and flag accuracy."""
+    block still where it started (within 2 mm) and moved, first steps), yaw (deg), colour and flag accuracy;
+    over the frames `keep` (N,) bool (default all; the first steps always)."""
     nb = n_blocks * env.BLOCK_FEATURES
     blocks = lambda s: s[:, :nb].reshape(len(s), n_blocks, env.BLOCK_FEATURES)
     p, t = blocks(pred), blocks(state)
@@ -159,12 +171,13 @@ def errors(pred: np.ndarray, state: np.ndarray, starts: np.ndarray, lengths: np.
         return {"frames": int(e.shape[0]), **({"mean": float(e.mean()), "median": float(np.median(e)),
                                                "p90": float(np.percentile(e, 90)), "within_5mm": float((e < 5).mean())}
                                               if e.size else {})}
-    flags = (pred[:, nb:] > 0.5) == (state[:, nb:] > 0.5)  # (N, 2) swapped, lights off
-    return {"position_mm": stats(err.ravel()), "position_mm_block_still": stats(err[still, 0]),
-            "position_mm_block_moved": stats(err[~still, 0]), "position_mm_first_step": stats(err[starts, 0]),
-            "yaw_deg_mean": float(np.degrees(dyaw).mean()),
-            "colour_accuracy": float(((p[..., 5] > 0.5) == (t[..., 5] > 0.5)).mean()),
-            "flag_accuracy": [float(a) for a in flags.mean(0)]}
+    k = np.ones(len(state), bool) if keep is None else np.asarray(keep, bool)
+    flags = (pred[k, nb:] > 0.5) == (state[k, nb:] > 0.5)  # (K, 2) swapped, lights off
+    return {"position_mm": stats(err[k].ravel()), "position_mm_block_still": stats(err[still & k, 0]),
+            "position_mm_block_moved": stats(err[~still & k, 0]), "position_mm_first_step": stats(err[starts, 0]),
+            "yaw_deg_mean": float(np.degrees(dyaw[k]).mean()),
+            "colour_accuracy": float(((p[k, :, 5] > 0.5) == (t[k, :, 5] > 0.5)).mean()),
+            "flag_accuracy": [float(a) for a in flags.mean(0)], "frames_left_out": int((~k).sum())}
 
 
 def save(path, params, cfg: act.ACTConfig, norm: dict, report: dict | None = None):

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import act, checkpoint, data, estimator, policy, rollout
+from ptejax import act, checkpoint, data, env, estimator, policy, rollout
 
 S = 8  # the single-block state: pos (3), cos 2yaw, sin 2yaw, is_blue, swapped, lights off
 
@@ -141,3 +141,25 @@ def test_label_order_follows_the_env_numbering():
         estimator.label_order(["visual", "random"])
     with pytest.raises(ValueError, match=r"block orders \['sideways'\]: allowed"):
         estimator.label_order(["sideways"])
+
+
+def test_frames_with_a_block_off_the_table_are_left_out():
+    """Four blocks on the table; one fallen 40 m; one past the table's edge; one NaN; one thrown 3 m up."""
+    state = np.zeros((5, 4 * env.BLOCK_FEATURES + 2), np.float32)
+    blocks = state[:, :24].reshape(5, 4, env.BLOCK_FEATURES)
+    blocks[:, :, 0] = [-0.21, -0.07, 0.07, 0.21]
+    blocks[:, :, 2] = 0.012
+    blocks[1, 2, 2] = -40.0
+    blocks[2, 3, 0] = 0.9
+    blocks[3, 1, 1] = np.nan
+    blocks[4, 0, 2] = 3.0
+    state[:, :24] = blocks.reshape(5, 24)
+    np.testing.assert_array_equal(estimator.on_table(state, 4), [True, False, False, False, False])
+    pred = state[[0, 0, 0, 0, 0]].copy()
+    pred[:, 0] += 0.004  # block 0 read 4 mm off in x; the left-out frames' truths are metres away
+    e = estimator.errors(pred, state, np.array([0]), np.array([5]), 4, keep=estimator.on_table(state, 4))
+    assert e["frames_left_out"] == 4 and e["position_mm"]["frames"] == 4  # one frame, four blocks
+    np.testing.assert_allclose(e["position_mm"]["mean"], 1.0, atol=1e-3)  # (4 + 0 + 0 + 0) / 4
+    assert e["position_mm_first_step"]["frames"] == 1
+    every = estimator.errors(pred[[0, 1, 2, 4]], state[[0, 1, 2, 4]], np.array([0]), np.array([4]), 4)
+    assert every["position_mm"]["mean"] > 1000.0  # without `keep` the fallen blocks swamp the mean
