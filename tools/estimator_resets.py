@@ -6,22 +6,34 @@ At a reset every block rests in its start slot, in full view: the easiest frame 
 block's position error (mm; median, mean), the error under the best renumbering of the blocks (whether the
 estimate finds the blocks but numbers them wrongly), and the estimator's state normalisation (its std per
 block position: a std of metres says fallen blocks were in its labels, ptejax.estimator.on_table).
+
+With --fit STEPS instead of --estimator: first train a fresh estimator (`small` layout, backbone from the
+perception probe) on --train-resets other resets alone, clean labels by construction, for at most
+--max-seconds; then the same report. It asks whether the readout can place the blocks at rest at all.
+
+    python tools/estimator_resets.py --fit 6000 --task four --train-resets 4096 --max-seconds 1500 --out runs/fit.json
 """
 from __future__ import annotations
 
 import argparse
 import itertools
+import time
 
 import jax
 import numpy as np
 
-from ptejax import cli, env, estimator, io, probe
+from ptejax import act, cli, env, estimator, io, probe
 
 
 def parse():
     """Command-line arguments."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--estimator", required=True, help="a saved estimator (estimator.npz)")
+    p.add_argument("--estimator", default=None, help="a saved estimator (estimator.npz)")
+    p.add_argument("--fit", type=int, default=None, metavar="STEPS", help="train a fresh one on resets instead")
+    p.add_argument("--task", default="four", choices=sorted(env.TASKS), help="with --fit")
+    p.add_argument("--train-resets", type=int, default=4096, help="with --fit")
+    p.add_argument("--max-seconds", type=float, default=None, help="with --fit: the training's wall-time budget")
+    p.add_argument("--probe", default="assets/probe_small/probe.npz", help="with --fit: the backbone's start")
     p.add_argument("--resets", type=int, default=256)
     p.add_argument("--block-order", default="visual", choices=env.BLOCK_ORDERS)
     p.add_argument("--seed", type=int, default=777)
@@ -29,13 +41,35 @@ def parse():
     return p.parse_args()
 
 
+def fit(args, sys_) -> tuple:
+    """(params, cfg, norm, training report) of a fresh estimator trained on resets alone."""
+    cfg = act.preset("small", image_hw=sys_.cfg.image_hw, state_dim=sys_.cfg.state_dim)
+    keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.train_resets)
+    t0 = time.time()
+    images, state = probe.frames(sys_, keys, batch=64)
+    norm = estimator.state_norm(state)
+    ecfg = estimator.EstimatorConfig(steps=args.fit, batch=32, lr=5e-4)
+    deadline = None if args.max_seconds is None else time.time() + args.max_seconds
+    res = estimator.fit(jax.random.PRNGKey(args.seed), cfg, ecfg, images, state, norm, deadline=deadline,
+                        start={"backbone": probe.backbone_params(args.probe, cfg)})
+    return res["params"], cfg, norm, {"steps": res["steps"], "final_loss": float(res["loss"][-1]),
+                                       "seconds": round(time.time() - t0, 1)}
+
+
 def main():
     args = parse()
-    params, cfg, norm, _ = estimator.load(args.estimator)
-    n = (cfg.state_dim - 2) // env.BLOCK_FEATURES
+    if (args.estimator is None) == (args.fit is None):
+        raise SystemExit(f"--estimator {args.estimator} / --fit {args.fit}: give exactly one")
+    if args.fit is None:
+        params, cfg, norm, _ = estimator.load(args.estimator)
+        n, trained = (cfg.state_dim - 2) // env.BLOCK_FEATURES, None
+    else:
+        n = env.TASKS[args.task]
     task = next(name for name, k in env.TASKS.items() if k == n)
-    sys_ = env.make(env.EnvConfig(task=task, image_hw=cfg.image_hw, image_supersample=cfg.image_supersample,
-                                  block_order=args.block_order))
+    hw, ss = ((cfg.image_hw, cfg.image_supersample) if args.fit is None else ((48, 64), 1))
+    sys_ = env.make(env.EnvConfig(task=task, image_hw=hw, image_supersample=ss, block_order=args.block_order))
+    if args.fit is not None:
+        params, cfg, norm, trained = fit(args, sys_)
     images, state = probe.frames(sys_, jax.random.split(jax.random.PRNGKey(args.seed), args.resets), batch=64)
     pos = lambda s: s[:, :n * env.BLOCK_FEATURES].reshape(len(s), n, env.BLOCK_FEATURES)[..., :3]
     p, t = pos(estimator.predict(params, cfg, norm, images)), pos(state)
@@ -43,7 +77,7 @@ def main():
     renumbered = np.min([np.linalg.norm(p[:, list(q)] - t, axis=-1).mean(1) * 1000.0
                          for q in itertools.permutations(range(n))], axis=0)  # (N,) best renumbering
     std = np.asarray(norm["std"])[:n * env.BLOCK_FEATURES].reshape(n, env.BLOCK_FEATURES)[:, :3]
-    report = {"config": vars(args), "frames": len(p),
+    report = {"config": vars(args), "frames": len(p), "trained": trained,
               "per_block": [{"block": i, "median_mm": float(np.median(err[:, i])), "mean_mm": float(err[:, i].mean()),
                              "norm_std_xyz_m": std[i].tolist()} for i in range(n)],
               "median_mm": float(np.median(err)), "best_renumbering_mean_mm_median": float(np.median(renumbered))}
