@@ -140,7 +140,7 @@ def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, stat
             t1 = time.time()  # past the compile
         if deadline is not None and done > 2 * ecfg.steps_per_call:  # fit the rest of the schedule before it
             rate = (done - 2 * ecfg.steps_per_call) / max(time.time() - t1, 1e-6)  # re-measured: both ways
-            total = min(ecfg.steps, max(done + ecfg.steps_per_call, int(done + rate * (deadline - time.time()))))
+            total = min(ecfg.steps, max(done, int(done + rate * (deadline - time.time()))))
         if done % log_every < ecfg.steps_per_call:
             log(f"estimator step {done} of {total}: loss {losses[-1]:.4f} ({time.time() - t0:.0f} s)")
     return {"params": jax.device_get(params), "loss": losses, "steps": done}

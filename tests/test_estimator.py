@@ -163,3 +163,13 @@ def test_frames_with_a_block_off_the_table_are_left_out():
     assert e["position_mm_first_step"]["frames"] == 1
     every = estimator.errors(pred[[0, 1, 2, 4]], state[[0, 1, 2, 4]], np.array([0]), np.array([4]), 4)
     assert every["position_mm"]["mean"] > 1000.0  # without `keep` the fallen blocks swamp the mean
+
+
+def test_fit_stops_at_its_deadline():
+    """A deadline already past: the two timing calls and one more, not the 10,000 planned steps."""
+    import time
+    images, state = squares(64, 0)
+    cfg = tiny(cnn_channels=(8, 8))
+    res = estimator.fit(jax.random.PRNGKey(0), cfg, estimator.EstimatorConfig(steps=10000, batch=8, steps_per_call=5),
+                        images, state, estimator.state_norm(state), deadline=time.time() - 1.0)
+    assert res["steps"] == 15, res["steps"]
