@@ -79,11 +79,11 @@ def main():
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--breakdown", type=int, default=0, metavar="B",
                    help="instead: bare physics vs the whole env.step at batch B (where the time goes)")
-    env.add_physics_arguments(p)
+    cli.add_physics_arguments(p)
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (the same physics)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()
-    sys = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, **env.physics_kwargs(args)))
+    sys = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, **cli.physics_kwargs(args)))
     steps = args.steps or sys.cfg.max_steps
     if args.breakdown:
         r = breakdown(sys, args.breakdown, args.steps or 20)

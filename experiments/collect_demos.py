@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from ptejax import cli, collect, env, expert
+from ptejax import cli, collect, env, expert, starts
 
 
 def parse_hw(s: str) -> tuple[int, int]:
@@ -42,7 +42,7 @@ def main():
                    help="episode horizon (default: the env's, 15 s single / 75 s four); the demonstrator's "
                         "episodes that do not finish inside it are dropped, and a shorter one renders less")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--block-order", default="visual", choices=env.BLOCK_ORDERS,
+    p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS,
                    help="how the four blocks are numbered, i.e. sorted (random: the order before 2026-12-22)")
     p.add_argument("--out", required=True)
     expert.add_arguments(p)

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import env, expert, io, metrics, rollout
+from ptejax import cli, env, expert, io, metrics, rollout
 
 
 def evaluate(task: str, per_condition: int, seed: int, ecfg: expert.ExpertConfig | None = None,
@@ -57,14 +57,14 @@ def main():
     p.add_argument("--tasks", nargs="+", default=["single", "four"], choices=sorted(env.TASKS))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--merge", nargs="+", default=None, help="pool these expert_eval.json files instead")
-    env.add_physics_arguments(p)
+    cli.add_physics_arguments(p)
     p.add_argument("--out", default="runs/expert")
     expert.add_arguments(p)
     args = p.parse_args()
     if args.episodes < 1 or (args.batch is not None and not (1 <= args.batch and 4 * args.episodes % args.batch == 0)):
         p.error(f"--episodes {args.episodes}, --batch {args.batch}: allowed --episodes >= 1 and a --batch >= 1 "
                 "that divides 4 x --episodes (one compile per batch size)")
-    env_kw = env.physics_kwargs(args)
+    env_kw = cli.physics_kwargs(args)
     try:
         ecfgs = {t: expert.from_arguments(t, args) for t in args.tasks}
         env.EnvConfig(**env_kw)

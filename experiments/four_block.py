@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import cli, env, expert, metrics, policy, rollout_metrics, sweep
+from ptejax import cli, env, expert, metrics, policy, rollout_metrics, starts, sweep
 from ptejax import four_block as fb
 
 
@@ -55,7 +55,7 @@ def parse():
     p.add_argument("--conflict-s", type=float, default=metrics.MetricsConfig.conflict_s)
     p.add_argument("--seconds", type=float, default=None, help="episode length (default: the env's, 75 s)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--block-order", default="visual", choices=env.BLOCK_ORDERS,
+    p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS,
                    help="how the blocks are numbered at reset (random: the order before 2026-12-22)")
     p.add_argument("--video-f", type=int, nargs="*", default=None,
                    help="one video per f (default: the first two f; no values: no videos)")

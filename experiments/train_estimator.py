@@ -33,6 +33,8 @@ def parse(argv=None):
                    help="keep every EVERY-th control step of each episode (long four-block episodes; held-out ones too; "
                         "a set recorded with collect_onpolicy.py --every is strided only by what is left)")
     p.add_argument("--like", default="small", choices=sorted(act.PRESETS), help="the backbone layout of this preset")
+    p.add_argument("--hidden", type=int, default=0,
+                   help="the readout's hidden GELU units (0: linear; four blocks need one: act.ACTConfig.estimator_hidden)")
     p.add_argument("--init-backbone", default=None, metavar="PROBE", help="start the backbone from a saved probe")
     p.add_argument("--init-from", default=None, metavar="ESTIMATOR",
                    help="start from a saved estimator (all its params and its normalisation; a longer run)")
@@ -80,7 +82,8 @@ def main(argv=None):
             raise ValueError(f"--data {d}: images/state {layout(other.manifest['config'])}, {args.data[-1]}'s are {layout(m)}")
     hw, ss, _ = layout(m)
     n_blocks = (m["state_dim"] - 2) // env.BLOCK_FEATURES
-    cfg = act.preset(args.like, image_hw=hw, image_supersample=ss, state_dim=m["state_dim"])
+    cfg = act.preset(args.like, image_hw=hw, image_supersample=ss, state_dim=m["state_dim"],
+                     estimator_hidden=args.hidden)
     cut = int(ds.starts[-args.held])  # the held episodes' first frame
     images = np.concatenate([o.arrays["images"] for o in train_sets] + [ds.arrays["images"][:cut]])
     state = np.concatenate([o.arrays["state"] for o in train_sets] + [ds.arrays["state"][:cut]])

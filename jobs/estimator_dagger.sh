@@ -12,6 +12,9 @@
 #   TASK=four DEMOS=0 STATE_EPS=160 bash jobs/estimator_dagger.sh   # no demonstrations: the state policy's own episodes
 #   TASK=four DEMOS=4 DEMO_S=50 ONPOLICY=4 STATE_EPS=4 RESETS=8 STEPS=4 HELD=1 ALL_EPISODES=4 ITERS=1 EP_S=3 BATCH=8 NPC=1 SLACK=900 \
 #     DEADLINE=5000 OUT=/tmp/dg R=/tmp/dg/r bash jobs/estimator_dagger.sh   (CPU check)
+# OBATCH: on-policy episodes a batch (480 at once asked an H100 for 30 GiB more than it had; 160 take 70 s).
+# HIDDEN: the estimator readout's hidden units (0: linear).
+#   ONLY_DATA=1 stops once the demonstrations and the state policy's episodes are made (a call of their own).
 # Back in $OUT: log.txt, results.tgz (errors, loss, sweeps), est_<i>.npz (each estimator, 0.75 MB).
 set -u
 TASK=${TASK:-single}; OUT=${OUT:-runs/dagger_${TASK}_out}; R=${R:-runs/dagger_$TASK}
@@ -25,7 +28,7 @@ else
   STATE_EPS=${STATE_EPS:-256}; ALL_EPISODES=${ALL_EPISODES:-200}; HELD=${HELD:-16}
 fi
 ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
-BATCH=${BATCH:-128}; NPC=${NPC:-20}; IMAGE_SIZE=${IMAGE_SIZE:-64x48}
+BATCH=${BATCH:-128}; HIDDEN=${HIDDEN:-0}; OBATCH=${OBATCH:-160}; NPC=${NPC:-20}; IMAGE_SIZE=${IMAGE_SIZE:-64x48}
 EPISODES=${EPISODES:-100}; PROBE=${PROBE:-assets/probe_small/probe.npz}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 pack_estimators() { cp $R/est_*.npz $OUT/ 2>/dev/null; true; }
@@ -34,10 +37,10 @@ source jobs/lib.sh
 D=runs/demos_${TASK}_${DEMOS}_s0; DC=runs/demos_${TASK}_classic_${CLASSIC}_s1
 onpolicy() {  # onpolicy POLICY EPISODES SEED OUT [flags]
   [ -f $4/manifest.json ] || run $(( 50 + SLACK )) python experiments/collect_onpolicy.py --policy $1 --episodes $2 \
-    --batch $2 --seed $3 --every $EVERY ${EP_S:+--seconds $EP_S} --out $4 "${@:5}"; }
+    --batch $(( $2 < OBATCH ? $2 : OBATCH )) --seed $3 --every $EVERY ${EP_S:+--seconds $EP_S} --out $4 "${@:5}"; }
 train() {  # train OUT INIT_FLAGS...: the estimator on every set so far
   run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS \
-    --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S "${@:2}" \
+    --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S --hidden $HIDDEN "${@:2}" \
     --compose $POLICY --out $1; }
 measure() {  # measure POLICY OUT: f = 0 over the four conditions
   [ -f $2/results.json ] && return
@@ -53,6 +56,7 @@ measure() {  # measure POLICY OUT: f = 0 over the four conditions
 hw=$IMAGE_SIZE; [ $DEMOS -eq 0 ] || \
   hw=$(python -c "import json; c = json.load(open('$D/manifest.json'))['config']; print('%dx%d' % tuple(c['image_hw'][::-1]))")
 onpolicy $POLICY $STATE_EPS 99 $R/onpolicy_state --image-size $hw
+[ "${ONLY_DATA:-0}" = 1 ] && { log "ONLY_DATA=1: the data is made, stop"; exit 0; }
 sets="$R/onpolicy_state $( [ $CLASSIC -gt 0 ] && echo $DC ) $( [ $DEMOS -gt 0 ] && echo $D )"
 if [ ! -f $R/est_0.npz ]; then
   if [ -n "$EST0" ]; then cp $EST0 $R/est_0.npz

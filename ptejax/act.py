@@ -61,6 +61,10 @@ class ACTConfig:
     # (params["estimator"], ptejax/estimator.py), never the simulator's: a perceive-then-act camera policy.
     # The images reach the transformer as tokens only if use_images too.
     state_from_images: bool = False
+    # The estimator's readout of the feature grids: 0 = one linear layer (enough for one block); H > 0 = a
+    # hidden layer of H units first. Four blocks are numbered by where they are (starts.visual_key), and "the
+    # first yellow block's x" is a min over the grid that no linear map of it computes.
+    estimator_hidden: int = 0
     image_hw: tuple = (48, 64)  # (H, W) of ONE eye; a stereo pair is (H, 2W)
     image_supersample: int = 1  # how the env renders them: rays per pixel side (env.EnvConfig; the data's)
     chunk: int = 25
@@ -106,6 +110,8 @@ class ACTConfig:
             raise ValueError(f"image_supersample={self.image_supersample!r}: expected an int >= 1")
         if not self.aux_state_weight >= 0:
             raise ValueError(f"aux_state_weight={self.aux_state_weight}: expected a finite number >= 0")
+        if not (isinstance(self.estimator_hidden, int) and self.estimator_hidden >= 0):
+            raise ValueError(f"estimator_hidden={self.estimator_hidden!r}: expected an int >= 0 (0: a linear readout)")
         if self.state_from_images and not self.use_state:
             raise ValueError("state_from_images=True needs use_state=True (the estimate feeds the state tokens)")
         f = self.state_block_features
@@ -282,15 +288,21 @@ def prep_images(images, cfg):
 
 
 def estimator_spec(cfg, out_dim: int) -> dict:
-    """The image state estimator: a backbone of cfg's layout and one linear readout of the three pairs' feature grids."""
+    """The image state estimator: a backbone of cfg's layout and a readout of the three pairs' feature grids
+    (linear, or through cfg.estimator_hidden GELU units)."""
     h, w, c = backbone.feature_shape(cfg)
-    return {"backbone": backbone.spec(cfg), "out": dense_spec(CAMERAS * h * w * c, out_dim)}
+    d_in, hid = CAMERAS * h * w * c, cfg.estimator_hidden
+    if not hid:
+        return {"backbone": backbone.spec(cfg), "out": dense_spec(d_in, out_dim)}
+    return {"backbone": backbone.spec(cfg), "hidden": dense_spec(d_in, hid), "out": dense_spec(hid, out_dim)}
 
 
 def estimate(p, cfg, images):
     """(3, H, 2W, 3) images of ONE observation step -> the estimator's normalised reading (out_dim,)."""
-    f = backbone.apply(p["backbone"], prep_images(images, cfg), cfg)  # (3, h, w, C)
-    return dense(p["out"], f.reshape(-1), cfg, jnp.float32)
+    f = backbone.apply(p["backbone"], prep_images(images, cfg), cfg).reshape(-1)  # (3 * h * w * C,)
+    if "hidden" in p:
+        f = jax.nn.gelu(dense(p["hidden"], f, cfg, jnp.float32))  # (H,)
+    return dense(p["out"], f, cfg, jnp.float32)
 
 
 def image_tokens(p, cfg, images):

@@ -41,7 +41,7 @@ def collect(out, task: str, episodes: int, seed: int = 0, batch: int = 256, imag
 
     image_hw None stores no images (supersample: rays per pixel side, render.RenderConfig); ecfg is the demonstrator (None: the task's default, the
     teleoperator-like one); seconds is the episode horizon (None: the env's); block_order numbers the
-    four blocks (env.BLOCK_ORDERS; the demonstrator sorts in that order); the
+    four blocks (starts.BLOCK_ORDERS; the demonstrator sorts in that order); the
     manifest's config records every setting (and `extra_config`) plus a "stats" entry.
     """
     from tqdm import tqdm

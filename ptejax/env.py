@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from ptejax import control, scene, tasks
+from ptejax import control, scene, starts, tasks
 from ptejax.control import ACTION_DIM, ACTION_LAYOUT, ControlConfig
 from ptejax.tasks import BLUE, FAILURES, YELLOW, box_side, side_sign  # noqa: F401  (the task's rules, re-exported)
 
@@ -38,39 +38,7 @@ def _is_real(v) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
-def count_arg(text: str) -> int | str | None:
-    """Command-line form of EnvConfig.max_geom_pairs / max_contact_points: 'auto', 'all' or an int."""
-    return {"auto": "auto", "all": None}[text] if text in ("auto", "all") else int(text)
-
-
-def add_physics_arguments(parser) -> None:
-    """The solver and contact-budget flags of the scripts that change the physics (physics_kwargs reads them)."""
-    parser.add_argument("--iterations", type=int, default=None, help="solver iterations (default: the scene's 5)")
-    parser.add_argument("--ls-iterations", type=int, default=None,
-                        help="line-search iterations (default: the scene's 3)")
-    parser.add_argument("--max-geom-pairs", type=count_arg, default="auto",
-                        help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
-    parser.add_argument("--max-contact-points", type=count_arg, default="auto",
-                        help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (env.CONTACT_POINTS)")
-
-
-def physics_kwargs(args) -> dict:
-    """The EnvConfig fields set by add_physics_arguments' flags."""
-    return dict(solver_iterations=args.iterations, ls_iterations=args.ls_iterations,
-                max_geom_pairs=args.max_geom_pairs, max_contact_points=args.max_contact_points)
-
-
 BLOCK_FEATURES = 6  # per block in obs["state"]: pos (3), cos 2yaw, sin 2yaw, is_blue
-# How the four blocks are numbered at reset; the demonstrator sorts them in that order. "random" numbers
-# them at random, so which block comes first cannot be seen (a camera policy cannot tell two yellow blocks
-# apart); "visual" numbers them by visual_key, so the order is in the images.
-BLOCK_ORDERS = ("visual", "random")
-
-
-def visual_key(is_blue, x, y):
-    """The visual sorting order of blocks, ascending: yellow before blue, then along x + 0.3 y (the reset's slot
-    grid never ties on it). Works on NumPy and JAX arrays."""
-    return 10.0 * is_blue + x + 0.3 * y
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +58,7 @@ class EnvConfig:
     max_contact_points: int | str | None = "auto"  # MJX keeps the n deepest; "auto": CONTACT_POINTS, None: 64
     substep_unroll: int = 1  # unroll of the substep scan: the same physics, a different GPU program
     rules: tasks.Rules = tasks.Rules()  # thresholds of the task's rules (held, sorted, placed, ...)
-    block_order: str = "visual"  # four blocks numbered as a person would sort them (visual_key), or "random"
+    block_order: str = "visual"  # four blocks numbered as a person would sort them (starts.visual_key), or "random"
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -124,8 +92,8 @@ class EnvConfig:
         s = self.image_supersample
         if not (isinstance(s, numbers.Integral) and not isinstance(s, (bool, np.bool_)) and 1 <= s <= 8):
             raise ValueError(f"image_supersample={s!r}: allowed an int in [1, 8] (rays per pixel side)")
-        if self.block_order not in BLOCK_ORDERS:
-            raise ValueError(f"block_order={self.block_order!r}: allowed {BLOCK_ORDERS}")
+        if self.block_order not in starts.BLOCK_ORDERS:
+            raise ValueError(f"block_order={self.block_order!r}: allowed {starts.BLOCK_ORDERS}")
         if not isinstance(self.rules, tasks.Rules):
             raise ValueError(f"rules={self.rules!r}: allowed a tasks.Rules")
 
@@ -258,34 +226,6 @@ def make(cfg: EnvConfig = EnvConfig()) -> Sys:
 
 # ----------------------------------------------------------------------------- reset
 
-SINGLE_X, SINGLE_Y = (0.14, 0.24), (-0.10, 0.06)  # a single block's start: |x| (on its box's side) and y, m
-
-
-def _sample_single(key: jax.Array, swapped: jax.Array):
-    """One block of random colour, on the side of its own box."""
-    kc, kx, ky, kr = jax.random.split(key, 4)
-    color = jax.random.bernoulli(kc).astype(jnp.int32)[None]  # (1,)
-    s = side_sign(box_side(color, swapped))
-    x = s * jax.random.uniform(kx, (1,), minval=SINGLE_X[0], maxval=SINGLE_X[1])
-    y = jax.random.uniform(ky, (1,), minval=SINGLE_Y[0], maxval=SINGLE_Y[1])
-    yaw = jax.random.uniform(kr, (1,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
-    return color, jnp.stack([x, y], -1), yaw
-
-
-def _sample_four(key: jax.Array, swapped: jax.Array, order: str = "visual"):
-    """Two yellow + two blue blocks in 4 of 8 centre slots, jittered, random yaw; numbered in `order`."""
-    kc, ks, kj, kr = jax.random.split(key, 4)
-    color = jax.random.permutation(kc, jnp.array([YELLOW, YELLOW, BLUE, BLUE]))
-    gx, gy = jnp.meshgrid(jnp.array([-0.21, -0.075, 0.075, 0.21]), jnp.array([-0.075, 0.07]))
-    slots = jnp.stack([gx.ravel(), gy.ravel()], -1)  # (8, 2)
-    xy = slots[jax.random.permutation(ks, 8)[:4]] + jax.random.uniform(kj, (4, 2), minval=-0.015, maxval=0.015)
-    yaw = jax.random.uniform(kr, (4,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
-    if order == "visual":
-        i = jnp.argsort(visual_key((color == BLUE).astype(jnp.float32), xy[:, 0], xy[:, 1]))
-        color, xy, yaw = color[i], xy[i], yaw[i]
-    return color, xy, yaw
-
-
 def _block_qpos(qpos: jax.Array, idx: scene.Index, xy: jax.Array, yaw: jax.Array) -> jax.Array:
     """Write block poses (resting on the table) into qpos."""
     half_z = scene.TWO_STUD.half[2]
@@ -323,9 +263,9 @@ def reset(sys: Sys, key: jax.Array, condition: Any = None) -> State:
     condition = jax.random.randint(kcond, (), 0, 4) if condition is None else check_condition(condition)
     swapped, lights_off = (condition % 2) == 1, condition >= 2
     if sys.cfg.task == "single":
-        color, xy, yaw = _sample_single(kblocks, swapped)
+        color, xy, yaw = starts.single(kblocks, swapped)
     else:
-        color, xy, yaw = _sample_four(kblocks, swapped, sys.cfg.block_order)
+        color, xy, yaw = starts.four(kblocks, sys.cfg.block_order)
     qpos = _block_qpos(sys.home_qpos, sys.idx, xy, yaw)
     data = mjx.make_data(sys.model).replace(qpos=qpos)
     data = mjx.forward(sys.model, data)

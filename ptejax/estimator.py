@@ -19,12 +19,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, checkpoint, env, optim, tasks
+from ptejax import act, checkpoint, env, optim, starts, tasks
 from ptejax.data import STD_FLOOR
 from ptejax.layers import materialize
 
 KIND = "state_estimator"
-LAYOUT = ("backbone", "cnn_channels", "gn_groups", "resnet_width", "image_hw", "image_supersample", "state_dim")
+LAYOUT = ("backbone", "cnn_channels", "gn_groups", "resnet_width", "image_hw", "image_supersample", "state_dim",
+          "estimator_hidden")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,7 +59,7 @@ def state_norm(state: np.ndarray) -> dict:
 
 
 def canonical(state: np.ndarray, n_blocks: int) -> np.ndarray:
-    """States (N, S) with their blocks in an order the images show now (env.visual_key of where they are).
+    """States (N, S) with their blocks in an order the images show now (starts.visual_key of where they are).
 
     For data of randomly numbered blocks (env block_order "random"): the cameras cannot tell two blocks of
     one colour apart, so such an estimator reads them in this order. The order changes as blocks move, so a
@@ -68,7 +69,7 @@ def canonical(state: np.ndarray, n_blocks: int) -> np.ndarray:
         return state
     nb = n_blocks * env.BLOCK_FEATURES
     blocks = state[:, :nb].reshape(len(state), n_blocks, env.BLOCK_FEATURES)
-    order = np.argsort(env.visual_key(blocks[..., 5], blocks[..., 0], blocks[..., 1]), axis=1, kind="stable")
+    order = np.argsort(starts.visual_key(blocks[..., 5], blocks[..., 0], blocks[..., 1]), axis=1, kind="stable")
     blocks = np.take_along_axis(blocks, order[..., None], axis=1)
     return np.concatenate([blocks.reshape(len(state), nb), state[:, nb:]], axis=1)
 
@@ -87,8 +88,8 @@ def label_order(block_orders) -> str:
     """How to label a set of datasets' blocks from their env block orders: "index" (all visual: the env's
     numbering, which the images show) or "canonical" (all random); a mix is refused."""
     orders = set(block_orders)
-    if not orders <= set(env.BLOCK_ORDERS):
-        raise ValueError(f"block orders {sorted(orders)}: allowed {env.BLOCK_ORDERS}")
+    if not orders <= set(starts.BLOCK_ORDERS):
+        raise ValueError(f"block orders {sorted(orders)}: allowed {starts.BLOCK_ORDERS}")
     if len(orders) > 1:
         raise ValueError(f"datasets of block orders {sorted(orders)}: one estimator reads one numbering; "
                          "collect them all with one order")

@@ -7,7 +7,7 @@ the goals with a minimum-jerk profile. A block whose box is out of its arm's rea
 is handed over through the table: the first arm sets it down at a handover spot in
 front of the robot and leaves for its rest pose while the other arm comes over the
 spot, then picks it up from there. Blocks go one at a time, in index order (for four blocks the env
-numbers them in a visual order, env.BLOCK_ORDERS, so the order is in the images).
+numbers them in a visual order, starts.BLOCK_ORDERS, so the order is in the images).
 
 Why the plan looks the way it does (each was a failure of an earlier version): a
 block is set down 3 mm above its support and let go there, never dropped (a drop

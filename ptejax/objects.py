@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from ptejax import env, render, scene
+from ptejax import env, render, scene, starts
 
 # name: (shape, colour, the box the paper's policy chose); the last two are seen controls
 OBJECTS = {
@@ -58,19 +58,17 @@ LAYOUTS = ("four", "single")
 
 
 def layouts(key: jax.Array, n: int, half_z: float, layout: str = "four") -> tuple[jax.Array, jax.Array]:
-    """n starts with a random yaw: "four", a random four-block slot jittered as env._sample_four does;
-    "single", where a single block starts (env.SINGLE_X, SINGLE_Y), on a random side (the colour is unknown)."""
+    """n starts with a random yaw: "four", a random four-block slot, jittered (starts.slot_xy); "single", where a
+    single block starts (starts.SINGLE_X, SINGLE_Y), on a random side (the colour is unknown)."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout {layout!r}: allowed {list(LAYOUTS)}")
     ks, kj, kr = jax.random.split(key, 3)
     if layout == "four":
-        gx, gy = jnp.meshgrid(jnp.array([-0.21, -0.075, 0.075, 0.21]), jnp.array([-0.075, 0.07]))
-        slots = jnp.stack([gx.ravel(), gy.ravel()], -1)  # (8, 2)
-        xy = slots[jax.random.randint(ks, (n,), 0, 8)] + jax.random.uniform(kj, (n, 2), minval=-0.015, maxval=0.015)
+        xy = starts.slot_xy(kj, jax.random.randint(ks, (n,), 0, len(starts.FOUR_SLOTS)))  # (n, 2)
     else:
         side = jnp.where(jax.random.bernoulli(ks, shape=(n,)), 1.0, -1.0)
         u = jax.random.uniform(kj, (n, 2))
-        lo, hi = jnp.array([env.SINGLE_X[0], env.SINGLE_Y[0]]), jnp.array([env.SINGLE_X[1], env.SINGLE_Y[1]])
+        lo, hi = jnp.array([starts.SINGLE_X[0], starts.SINGLE_Y[0]]), jnp.array([starts.SINGLE_X[1], starts.SINGLE_Y[1]])
         xy = (lo + u * (hi - lo)) * jnp.stack([side, jnp.ones(n)], -1)  # (n, 2)
     pos = jnp.concatenate([xy, jnp.full((n, 1), half_z + 1e-4)], -1)[:, None]  # (n, 1, 3)
     return pos, jax.random.uniform(kr, (n, 1), minval=-jnp.pi / 2, maxval=jnp.pi / 2)

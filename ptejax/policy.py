@@ -120,7 +120,8 @@ def compose(state_policy, estimator_file, dst, half: bool = False) -> act.ACTCon
     eparams, ecfg, enorm, emeta = estimator.load(estimator_file)
     layout = {k: getattr(ecfg, k) for k in estimator.LAYOUT}
     diff = [f"{k}: estimator {v!r}, policy {getattr(pcfg, k)!r}" for k, v in layout.items()
-            if getattr(pcfg, k) != v and (k == "state_dim" or pcfg.use_images)]  # image tokens share the layout
+            if getattr(pcfg, k) != v and (k == "state_dim" or (pcfg.use_images and k != "estimator_hidden"))]
+    # image tokens share the backbone's layout; the readout is the estimator's own
     if diff:
         raise checkpoint.CheckpointError(f"{estimator_file} does not fit {src}: " + "; ".join(diff))
     cfg = dataclasses.replace(pcfg, state_from_images=True, **layout)

@@ -6,7 +6,7 @@ import pytest
 
 from mujoco import mjx
 
-from ptejax import control, env, scene
+from ptejax import control, env, scene, starts
 
 HOME_STEPS = 25  # 1.25 s: enough for a dropped block to settle
 
@@ -276,12 +276,12 @@ def test_demonstrator_places_the_block(single_sys, demo):
 
 @pytest.mark.slow
 def test_four_blocks_are_numbered_in_visual_order(four_sys, resets):
-    """Visual numbering: the same blocks as the random numbering, renumbered by env.visual_key ascending."""
+    """Visual numbering: the same blocks as the random numbering, renumbered by starts.visual_key ascending."""
     keys = jax.random.split(jax.random.PRNGKey(3), 16)
     shuffled = env.make(env.EnvConfig(task="four", block_order="random"))
     blocks = lambda s: np.asarray(s.obs["state"])[:, :24].reshape(16, 4, env.BLOCK_FEATURES)
     vis, rnd = blocks(resets(four_sys, keys, 0)), blocks(resets(shuffled, keys, 0))
-    key = lambda b: env.visual_key(b[..., 5], b[..., 0], b[..., 1])  # (16, 4)
+    key = lambda b: starts.visual_key(b[..., 5], b[..., 0], b[..., 1])  # (16, 4)
     assert np.all(np.diff(key(vis), axis=1) > 0)  # ascending
     assert np.mean(np.any(np.diff(key(rnd), axis=1) < 0, axis=1)) > 0.5  # random numbering is mostly out of order
     for v, r in zip(vis, rnd):  # the same four blocks (position, yaw, colour), only renumbered

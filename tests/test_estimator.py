@@ -24,6 +24,21 @@ def squares(n, seed):
     return images, state
 
 
+def two_squares(n, seed):
+    """Images with two white squares in pair 0's left eye; the state's x is the LEFT square's x (a min)."""
+    rng = np.random.default_rng(seed)
+    xs = rng.uniform(0, 1, (n, 2))
+    ys = rng.uniform(0, 1, (n, 2))
+    state = np.full((n, S), 0.5, np.float32)
+    state[:, 0] = xs.min(1)
+    images = np.zeros((n, 3, 16, 32, 3), np.uint8)
+    for i in range(n):
+        for x, y in zip(xs[i], ys[i]):
+            r, c = int(round(y * 12)), int(round(x * 12))
+            images[i, 0, r:r + 3, c:c + 3] = 255
+    return images, state
+
+
 def tiny(**kw):
     return act.preset("tiny", state_dim=S, image_hw=(16, 16), **kw)
 
@@ -39,6 +54,22 @@ def test_estimator_reads_a_square_far_better_than_blind():
     err = np.abs(pred[:, :2] - held_state[:, :2]).mean()
     blind = np.abs(norm["mean"][:2] - held_state[:, :2]).mean()
     assert res["steps"] == 300 and err < 0.35 * blind, (err, blind)
+
+
+def test_hidden_readout_reads_the_left_of_two_squares():
+    """The x of the leftmost of two squares is a min over the grid: the hidden readout learns it, the linear
+    one does not (four blocks are numbered so: act.ACTConfig.estimator_hidden)."""
+    images, state = two_squares(512, 0)
+    held, held_state = two_squares(128, 1)
+    norm = estimator.state_norm(state)
+    err = {}
+    for hidden in (0, 64):
+        cfg = tiny(cnn_channels=(8, 8), estimator_hidden=hidden)
+        res = estimator.fit(jax.random.PRNGKey(0), cfg, estimator.EstimatorConfig(steps=600, batch=32, lr=3e-3,
+                                                                                  steps_per_call=50), images, state, norm)
+        err[hidden] = np.abs(estimator.predict(res["params"], cfg, norm, held)[:, 0] - held_state[:, 0]).mean()
+    blind = np.abs(norm["mean"][0] - held_state[:, 0]).mean()
+    assert err[64] < 0.6 * err[0] and err[64] < 0.5 * blind, (err, blind)
 
 
 def test_errors_as_constructed():
@@ -60,16 +91,17 @@ def test_errors_as_constructed():
     assert e["flag_accuracy"] == [5 / 6, 1.0] and e["colour_accuracy"] == 1.0
 
 
-@pytest.fixture(scope="module")
-def composed(tmp_path_factory):
-    """A tiny state policy and a tiny estimator (random inits: exactness needs no training), composed."""
+@pytest.fixture(scope="module", params=[0, 12], ids=["linear", "hidden"])
+def composed(tmp_path_factory, request):
+    """A tiny state policy and a tiny estimator (random inits: exactness needs no training), composed; the
+    estimator's readout linear or through hidden units."""
     d = tmp_path_factory.mktemp("compose")
     eps, lengths, seeds = data.synthetic(2, t_max=10, state_dim=S, image_hw=(16, 16), seed=0)
     ds = data.from_episodes(eps, lengths, seeds)
     pcfg = tiny(use_images=False)
     checkpoint.save(d / "state.npz", {"params": act.init(jax.random.PRNGKey(1), pcfg)},
                     {"config": {"model": pcfg.to_dict()}, "norm": data.norm_to_json(ds.norm)})
-    ecfg = tiny()
+    ecfg = tiny(estimator_hidden=request.param)
     enorm = estimator.state_norm(np.random.default_rng(0).normal(2.0, 3.0, (50, S)))  # not the policy's
     eparams = jax.device_get(estimator.init(jax.random.PRNGKey(2), ecfg))
     estimator.save(d / "est.npz", eparams, ecfg, enorm, {"note": "random"})

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import env, rollout_metrics, scene, tasks
+from ptejax import env, rollout_metrics, scene, starts, tasks
 from ptejax import objects as unseen
 CFG = env.EnvConfig(task="single")
 
@@ -44,8 +44,8 @@ def test_single_layout_starts_where_a_single_block_does_on_either_side():
     half_z = unseen.OBJECTS["purple_2stud"][0].half[2]
     pos, _ = unseen.layouts(jax.random.PRNGKey(1), 256, half_z, "single")
     x, y = np.asarray(pos)[:, 0, 0], np.asarray(pos)[:, 0, 1]
-    assert np.all((np.abs(x) >= env.SINGLE_X[0]) & (np.abs(x) <= env.SINGLE_X[1]))
-    assert np.all((y >= env.SINGLE_Y[0]) & (y <= env.SINGLE_Y[1]))
+    assert np.all((np.abs(x) >= starts.SINGLE_X[0]) & (np.abs(x) <= starts.SINGLE_X[1]))
+    assert np.all((y >= starts.SINGLE_Y[0]) & (y <= starts.SINGLE_Y[1]))
     assert 0.4 < np.mean(x > 0) < 0.6  # the side says nothing of the colour
     with pytest.raises(ValueError, match="'ring'"):
         unseen.layouts(jax.random.PRNGKey(1), 4, half_z, "ring")

@@ -22,7 +22,7 @@ import time
 import jax
 import numpy as np
 
-from ptejax import act, cli, env, estimator, io, probe
+from ptejax import act, cli, env, estimator, io, probe, starts
 
 
 def parse():
@@ -32,10 +32,11 @@ def parse():
     p.add_argument("--fit", type=int, default=None, metavar="STEPS", help="train a fresh one on resets instead")
     p.add_argument("--task", default="four", choices=sorted(env.TASKS), help="with --fit")
     p.add_argument("--train-resets", type=int, default=4096, help="with --fit")
+    p.add_argument("--hidden", type=int, default=0, help="with --fit: the readout's hidden units (0: linear)")
     p.add_argument("--max-seconds", type=float, default=None, help="with --fit: the training's wall-time budget")
     p.add_argument("--probe", default="assets/probe_small/probe.npz", help="with --fit: the backbone's start")
     p.add_argument("--resets", type=int, default=256)
-    p.add_argument("--block-order", default="visual", choices=env.BLOCK_ORDERS)
+    p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS)
     p.add_argument("--seed", type=int, default=777)
     p.add_argument("--out", required=True, help="the JSON report")
     return p.parse_args()
@@ -43,7 +44,8 @@ def parse():
 
 def fit(args, sys_) -> tuple:
     """(params, cfg, norm, training report) of a fresh estimator trained on resets alone."""
-    cfg = act.preset("small", image_hw=sys_.cfg.image_hw, state_dim=sys_.cfg.state_dim)
+    cfg = act.preset("small", image_hw=sys_.cfg.image_hw, state_dim=sys_.cfg.state_dim,
+                     estimator_hidden=args.hidden)
     keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.train_resets)
     t0 = time.time()
     images, state = probe.frames(sys_, keys, batch=64)
