@@ -34,7 +34,9 @@ def parse(argv=None):
                         "a set recorded with collect_onpolicy.py --every is strided only by what is left)")
     p.add_argument("--like", default="small", choices=sorted(act.PRESETS), help="the backbone layout of this preset")
     p.add_argument("--hidden", type=int, default=0,
-                   help="the readout's hidden GELU units (0: linear; four blocks need one: act.ACTConfig.estimator_hidden)")
+                   help="the readout's hidden GELU units (0: linear; act.ACTConfig.estimator_hidden)")
+    p.add_argument("--position-std", type=float, default=None, metavar="M",
+                   help="one normalisation scale (m) for every block position coordinate (default: each its std)")
     p.add_argument("--init-backbone", default=None, metavar="PROBE", help="start the backbone from a saved probe")
     p.add_argument("--init-from", default=None, metavar="ESTIMATOR",
                    help="start from a saved estimator (all its params and its normalisation; a longer run)")
@@ -104,7 +106,7 @@ def main(argv=None):
     print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets; {n_off} with a block off the "
           f"table left out), blocks labelled in {labels} order, "
           f"{len(held_state)} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
-    norm = estimator.state_norm(state)
+    norm = estimator.state_norm(state, n_blocks, args.position_std)
     init = None if args.init_backbone is None else {"backbone": probe.backbone_params(args.init_backbone, cfg)}
     if args.init_from:
         init, icfg, norm, _ = estimator.load(args.init_from)

@@ -9,26 +9,29 @@
 # records the state policy's own episodes; with EST0 empty, estimator 0 is first trained on those frames.
 #   bash jobs/estimator_dagger.sh
 #   TASK=four bash jobs/estimator_dagger.sh      # assets/policy_four_state; every EVERY-th frame of 60 s episodes
-#   TASK=four DEMOS=0 STATE_EPS=160 bash jobs/estimator_dagger.sh   # no demonstrations: the state policy's own episodes
+#   TASK=four DEMOS=0 STATE_EPS=320 ITERS=2 bash jobs/estimator_dagger.sh   # no demonstrations: the state policy's own
+#                                                episodes (the next four-block run, over calls on one warm machine)
 #   TASK=four DEMOS=4 DEMO_S=50 ONPOLICY=4 STATE_EPS=4 RESETS=8 STEPS=4 HELD=1 ALL_EPISODES=4 ITERS=1 EP_S=3 BATCH=8 NPC=1 SLACK=900 \
 #     DEADLINE=5000 OUT=/tmp/dg R=/tmp/dg/r bash jobs/estimator_dagger.sh   (CPU check)
-# OBATCH: on-policy episodes a batch (480 at once asked an H100 for 30 GiB more than it had; 160 take 70 s).
-# HIDDEN: the estimator readout's hidden units (0: linear).
+# OBATCH: on-policy episodes a batch (480 at once ran an H100 out of memory, a 29.9 GiB allocation; 160 take 70 s).
+# HIDDEN: the estimator readout's hidden units (0: linear). POS_STD: one normalisation scale (m) for block positions.
 #   ONLY_DATA=1 stops once the demonstrations and the state policy's episodes are made (a call of their own).
-# Back in $OUT: log.txt, results.tgz (errors, loss, sweeps), est_<i>.npz (each estimator, 0.75 MB).
+# Back in $OUT: log.txt, results.tgz (errors, loss, sweeps), est_<i>.npz (each estimator: 0.75 MB, ~10 MB with 512 hidden units).
 set -u
 TASK=${TASK:-single}; OUT=${OUT:-runs/dagger_${TASK}_out}; R=${R:-runs/dagger_$TASK}
 if [ $TASK = four ]; then
   POLICY=${POLICY:-assets/policy_four_state}; EST0=${EST0-}; DEMOS=${DEMOS:-200}; CLASSIC=0; DEMO_S=${DEMO_S:-50}
   EVERY=${EVERY:-4}; EP_S=${EP_S:-60}; ONPOLICY=${ONPOLICY:-128}; STATE_EPS=${STATE_EPS:-128}
   ALL_EPISODES=${ALL_EPISODES:-100}; HELD=${HELD:-8}
+  # A hidden readout and one position scale: on four blocks at rest each read closer (dev CPU, RESULTS.md).
+  HIDDEN=${HIDDEN:-512}; POS_STD=${POS_STD-0.05}; STEPS=${STEPS:-100000}; TRAIN_S=${TRAIN_S:-300}
 else
   POLICY=${POLICY:-assets/policy}; EST0=${EST0-assets/estimator_single/estimator.npz}; DEMOS=${DEMOS:-1000}
   CLASSIC=${CLASSIC:-400}; DEMO_S=${DEMO_S:-}; EVERY=${EVERY:-1}; EP_S=${EP_S:-}; ONPOLICY=${ONPOLICY:-256}
   STATE_EPS=${STATE_EPS:-256}; ALL_EPISODES=${ALL_EPISODES:-200}; HELD=${HELD:-16}
 fi
 ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
-BATCH=${BATCH:-128}; HIDDEN=${HIDDEN:-0}; OBATCH=${OBATCH:-160}; NPC=${NPC:-20}; IMAGE_SIZE=${IMAGE_SIZE:-64x48}
+BATCH=${BATCH:-128}; HIDDEN=${HIDDEN:-0}; POS_STD=${POS_STD-}; OBATCH=${OBATCH:-160}; NPC=${NPC:-20}; IMAGE_SIZE=${IMAGE_SIZE:-64x48}
 EPISODES=${EPISODES:-100}; PROBE=${PROBE:-assets/probe_small/probe.npz}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 pack_estimators() { cp $R/est_*.npz $OUT/ 2>/dev/null; true; }
@@ -40,7 +43,7 @@ onpolicy() {  # onpolicy POLICY EPISODES SEED OUT [flags]
     --batch $(( $2 < OBATCH ? $2 : OBATCH )) --seed $3 --every $EVERY ${EP_S:+--seconds $EP_S} --out $4 "${@:5}"; }
 train() {  # train OUT INIT_FLAGS...: the estimator on every set so far
   run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS \
-    --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S --hidden $HIDDEN "${@:2}" \
+    --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S --hidden $HIDDEN ${POS_STD:+--position-std $POS_STD} "${@:2}" \
     --compose $POLICY --out $1; }
 measure() {  # measure POLICY OUT: f = 0 over the four conditions
   [ -f $2/results.json ] && return

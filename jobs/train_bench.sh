@@ -69,6 +69,10 @@ compile_row() {  # compile_row ROW: lower + compile into the cache, bounded by L
 }
 
 for row in $ROWS; do flags $row > /dev/null || exit 2; done  # a typo fails now, not after minutes
+# The compiles get what the deadline leaves after the peak (90 s) and RESERVE; a cold base compile takes 70-90 s
+# even three at a time, so a budget under MIN_COMPILE would compile nothing and time nothing: refuse now.
+MIN_COMPILE=${MIN_COMPILE:-100}
+[ $(( DEADLINE - 90 - RESERVE )) -lt $MIN_COMPILE ] && { log "compile budget $(( DEADLINE - 90 - RESERVE )) s < $MIN_COMPILE s (DEADLINE=$DEADLINE, RESERVE=$RESERVE): raise DEADLINE or lower RESERVE"; exit 2; }
 run 90 $BENCH --peak --peak-n $PEAK_N --out $R/peak.json
 set -- $ROWS
 [ $SOLO = 1 ] && { compile_row $1; shift; }

@@ -52,10 +52,20 @@ def init(key, cfg: act.ACTConfig) -> dict:
     return materialize(key, act.estimator_spec(cfg, cfg.state_dim))
 
 
-def state_norm(state: np.ndarray) -> dict:
-    """{"mean", "std"} (S,) of raw states (N, S), the std floored as the datasets floor it."""
+def state_norm(state: np.ndarray, n_blocks: int = 1, position_std: float | None = None) -> dict:
+    """{"mean", "std"} (S,) of raw states (N, S), the std floored as the datasets floor it.
+
+    position_std (m): every block position coordinate gets this one scale instead of its own std, so the L1
+    loss weighs a millimetre alike in x, y and z and for every block. Per-coordinate stds are set by where
+    the blocks go: four blocks carried to the boxes stretch x to 0.15-0.43 m, y stays ~0.07 m."""
     x = np.asarray(state, np.float64)
-    return {"mean": x.mean(0).astype(np.float32), "std": np.maximum(x.std(0), STD_FLOOR).astype(np.float32)}
+    std = np.maximum(x.std(0), STD_FLOOR)
+    if position_std is not None:
+        if not (np.isfinite(position_std) and position_std > 0):
+            raise ValueError(f"position_std={position_std}: expected a finite number of metres > 0")
+        for b in range(n_blocks):
+            std[b * env.BLOCK_FEATURES:b * env.BLOCK_FEATURES + 3] = position_std
+    return {"mean": x.mean(0).astype(np.float32), "std": std.astype(np.float32)}
 
 
 def canonical(state: np.ndarray, n_blocks: int) -> np.ndarray:

@@ -166,6 +166,25 @@ def test_canonical_reads_same_coloured_blocks_in_one_order():
     np.testing.assert_array_equal(estimator.canonical(states[:, :8], 1), states[:, :8])  # one block: as it is
 
 
+def test_position_std_scales_every_block_position_alike():
+    """Four blocks: x spread 0.4 m, y 0.07 m; position_std sets all 12 position scales, nothing else."""
+    rng = np.random.default_rng(0)
+    state = rng.normal(0.0, 1.0, (400, 4 * env.BLOCK_FEATURES + 2))
+    blocks = state[:, :24].reshape(400, 4, env.BLOCK_FEATURES)
+    blocks[..., 0] *= 0.4
+    blocks[..., 1] *= 0.07
+    state[:, :24] = blocks.reshape(400, 24)
+    own, one = estimator.state_norm(state, 4), estimator.state_norm(state, 4, position_std=0.05)
+    pos = np.zeros(26, bool)
+    pos[[b * env.BLOCK_FEATURES + i for b in range(4) for i in range(3)]] = True
+    np.testing.assert_allclose(one["std"][pos], 0.05)
+    np.testing.assert_array_equal(one["std"][~pos], own["std"][~pos])
+    np.testing.assert_array_equal(one["mean"], own["mean"])
+    np.testing.assert_allclose(own["std"][0::env.BLOCK_FEATURES][:4], 0.4, rtol=0.15)  # x: its own spread
+    with pytest.raises(ValueError, match="position_std=nan"):
+        estimator.state_norm(state, 4, position_std=float("nan"))
+
+
 def test_label_order_follows_the_env_numbering():
     assert estimator.label_order(["visual", "visual"]) == "index"
     assert estimator.label_order(["random"]) == "canonical"

@@ -547,6 +547,14 @@ def test_train_bench_job_on_cpu(tmp_path):
     assert (tmp_path / "out" / "results.tgz").exists() and (tmp_path / "out" / "log.txt").exists()
 
 
+def test_train_bench_job_refuses_a_budget_that_compiles_nothing(tmp_path):
+    """A deadline that leaves the compiles under MIN_COMPILE s ends at once, saying so, before any GPU work."""
+    env = {**os.environ, "OUT": str(tmp_path / "out"), "R": str(tmp_path / "r"), "DEADLINE": "400", "RESERVE": "230"}
+    res = subprocess.run(["bash", "jobs/train_bench.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "compile budget 80 s < 100 s" in res.stdout, res.stdout[-2000:] + res.stderr[-2000:]
+    assert not (tmp_path / "r" / "peak.json").exists()
+
+
 def test_step_logs_survive_a_resume_and_plot_success(tmp_path):
     log = runlog.StepLog(tmp_path / "eval.csv", 0)
     log.write([{"step": 2, "episodes": 8, "successes": 3, "success": 0.375}])

@@ -33,6 +33,7 @@ def parse():
     p.add_argument("--task", default="four", choices=sorted(env.TASKS), help="with --fit")
     p.add_argument("--train-resets", type=int, default=4096, help="with --fit")
     p.add_argument("--hidden", type=int, default=0, help="with --fit: the readout's hidden units (0: linear)")
+    p.add_argument("--position-std", type=float, default=None, help="with --fit: one scale (m) for block positions")
     p.add_argument("--max-seconds", type=float, default=None, help="with --fit: the training's wall-time budget")
     p.add_argument("--probe", default="assets/probe_small/probe.npz", help="with --fit: the backbone's start")
     p.add_argument("--resets", type=int, default=256)
@@ -49,7 +50,7 @@ def fit(args, sys_) -> tuple:
     keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.train_resets)
     t0 = time.time()
     images, state = probe.frames(sys_, keys, batch=64)
-    norm = estimator.state_norm(state)
+    norm = estimator.state_norm(state, sys_.cfg.n_blocks, args.position_std)
     ecfg = estimator.EstimatorConfig(steps=args.fit, batch=32, lr=5e-4)
     deadline = None if args.max_seconds is None else time.time() + args.max_seconds
     res = estimator.fit(jax.random.PRNGKey(args.seed), cfg, ecfg, images, state, norm, deadline=deadline,
