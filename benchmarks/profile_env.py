@@ -55,9 +55,9 @@ def main():
     p.add_argument("--steps", type=int, default=50, help="control steps from reset (the trace grows with it)")
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
     p.add_argument("--max-geom-pairs", type=cli.count_arg, default="auto",
-                   help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (env.BROADPHASE_PAIRS)")
+                   help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (envconfig.BROADPHASE_PAIRS)")
     p.add_argument("--max-contact-points", type=cli.count_arg, default="auto",
-                   help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (env.CONTACT_POINTS)")
+                   help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (envconfig.CONTACT_POINTS)")
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (EnvConfig.substep_unroll)")
     p.add_argument("--iterations", type=int, default=None, help="Newton iterations (default: the scene's 5)")
     p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 3)")

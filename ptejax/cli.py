@@ -34,9 +34,9 @@ def add_physics_arguments(parser) -> None:
     parser.add_argument("--ls-iterations", type=int, default=None,
                         help="line-search iterations (default: the scene's 3)")
     parser.add_argument("--max-geom-pairs", type=count_arg, default="auto",
-                        help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (ptejax.env.BROADPHASE_PAIRS)")
+                        help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (ptejax.envconfig.BROADPHASE_PAIRS)")
     parser.add_argument("--max-contact-points", type=count_arg, default="auto",
-                        help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (ptejax.env.CONTACT_POINTS)")
+                        help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (ptejax.envconfig.CONTACT_POINTS)")
 
 
 def physics_kwargs(args) -> dict:

@@ -17,116 +17,11 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from ptejax import control, scene, starts, tasks
-from ptejax.control import ACTION_DIM, ACTION_LAYOUT, ControlConfig
+from ptejax import control, scene, starts
+from ptejax.control import ACTION_DIM, ACTION_LAYOUT, ControlConfig  # noqa: F401  (re-exported)
+from ptejax.envconfig import BLOCK_FEATURES, CONDITIONS, TASKS, EnvConfig  # noqa: F401  (re-exported)
+from ptejax.judge import block_poses, grip_measured, update_metrics
 from ptejax.tasks import BLUE, FAILURES, YELLOW, box_side, side_sign  # noqa: F401  (the task's rules, re-exported)
-
-TASKS = {"single": 1, "four": 4}
-CONDITIONS = ("basic", "swapped", "lights_off", "both")
-# Contact pairs MJX collides per step, the nearest by bounding sphere (None: all). A single block has
-# at most 7 pairs with overlapping spheres in any reachable configuration (in a box corner, held: table,
-# 4 walls, 2 fingers; the far arm cannot reach that box), so 8 of its 13 pairs are exact. Four blocks
-# can crowd more than any small k into a box, so they collide all 58.
-BROADPHASE_PAIRS = {"single": 8, "four": None}
-# Contacts MJX keeps, the deepest (None: the scene's 64). A held single block in a box corner touches
-# at most 20 (table 4, two walls 4 each, two finger pads 4 each), so 20 of its 32 slots are exact.
-CONTACT_POINTS = {"single": 20, "four": None}
-
-
-def _is_real(v) -> bool:
-    """A finite real number, not a bool (True is 1 in Python, never a meaningful setting here)."""
-    return isinstance(v, numbers.Real) and not isinstance(v, bool) and bool(np.isfinite(v))
-
-
-BLOCK_FEATURES = 6  # per block in obs["state"]: pos (3), cos 2yaw, sin 2yaw, is_blue
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """Static environment settings (hashable; static under jit)."""
-
-    task: str = "single"
-    ctrl_hz: float = 20.0
-    max_seconds: float | None = None  # None: 15 s for single, 75 s for four
-    image_hw: tuple[int, int] | None = None  # per-eye (H, W) of obs["images"]; None: state only
-    image_supersample: int = 1  # rays per pixel side, averaged (render.RenderConfig.supersample)
-    control: ControlConfig = ControlConfig()
-    home_height: float = 0.20  # TCP height of the rest pose (m)
-    solver_iterations: int | None = None  # None: the scene's 5 Newton iterations (fewer lose grasps)
-    ls_iterations: int | None = None  # None: the scene's 3 line-search steps (converged; 2 lose grasps)
-    max_geom_pairs: int | str | None = "auto"  # MJX broadphase: the k nearest pairs; "auto": BROADPHASE_PAIRS
-    max_contact_points: int | str | None = "auto"  # MJX keeps the n deepest; "auto": CONTACT_POINTS, None: 64
-    substep_unroll: int = 1  # unroll of the substep scan: the same physics, a different GPU program
-    rules: tasks.Rules = tasks.Rules()  # thresholds of the task's rules (held, sorted, placed, ...)
-    block_order: str = "visual"  # four blocks numbered as a person would sort them (starts.visual_key), or "random"
-
-    def __post_init__(self):
-        if self.task not in TASKS:
-            raise ValueError(f"task={self.task!r}: allowed {sorted(TASKS)}")
-        if not (_is_real(self.ctrl_hz) and 1.0 <= self.ctrl_hz <= 200.0):
-            raise ValueError(f"ctrl_hz={self.ctrl_hz!r}: allowed a float in [1, 200]")
-        sub = 1.0 / (self.ctrl_hz * 0.005)
-        if abs(sub - round(sub)) > 1e-6:
-            raise ValueError(f"ctrl_hz={self.ctrl_hz}: 1/ctrl_hz must be a multiple of the 5 ms physics step")
-        if self.max_seconds is not None and not (_is_real(self.max_seconds) and self.max_seconds > 0):
-            raise ValueError(f"max_seconds={self.max_seconds!r}: allowed None (the task's) or a finite float > 0")
-        if not (_is_real(self.home_height) and 0.03 <= self.home_height <= 0.5):
-            raise ValueError(f"home_height={self.home_height!r}: allowed a float in [0.03, 0.5] (m)")
-        for name in ("solver_iterations", "ls_iterations"):
-            v = getattr(self, name)
-            if v is not None and not (isinstance(v, int) and 1 <= v <= 100):
-                raise ValueError(f"{name}={v!r}: allowed None (the scene's) or an int in [1, 100]")
-        k = self.max_geom_pairs
-        if not (k is None or k == "auto" or (isinstance(k, int) and not isinstance(k, bool) and k >= 1)):
-            raise ValueError(f"max_geom_pairs={k!r}: allowed 'auto' (the task's), None (all pairs) or an int >= 1")
-        n = self.max_contact_points
-        if not (n is None or n == "auto" or (isinstance(n, int) and not isinstance(n, bool) and n >= 1)):
-            raise ValueError(f"max_contact_points={n!r}: allowed 'auto' (the task's), None (the scene's 64) "
-                             "or an int >= 1")
-        if not (isinstance(self.substep_unroll, int) and 1 <= self.substep_unroll <= self.substeps):
-            raise ValueError(f"substep_unroll={self.substep_unroll!r}: allowed an int in [1, {self.substeps}]")
-        hw = self.image_hw
-        if hw is not None and not (isinstance(hw, tuple) and len(hw) == 2 and all(
-                isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_)) and v >= 4 for v in hw)):
-            raise ValueError(f"image_hw={hw!r}: allowed None (state only) or a tuple (H, W) of ints >= 4")
-        s = self.image_supersample
-        if not (isinstance(s, numbers.Integral) and not isinstance(s, (bool, np.bool_)) and 1 <= s <= 8):
-            raise ValueError(f"image_supersample={s!r}: allowed an int in [1, 8] (rays per pixel side)")
-        if self.block_order not in starts.BLOCK_ORDERS:
-            raise ValueError(f"block_order={self.block_order!r}: allowed {starts.BLOCK_ORDERS}")
-        if not isinstance(self.rules, tasks.Rules):
-            raise ValueError(f"rules={self.rules!r}: allowed a tasks.Rules")
-
-    @property
-    def n_blocks(self) -> int:
-        return TASKS[self.task]
-
-    @property
-    def geom_pairs(self) -> int | None:
-        """Contact pairs collided per step (None: all)."""
-        return BROADPHASE_PAIRS[self.task] if self.max_geom_pairs == "auto" else self.max_geom_pairs
-
-    @property
-    def contact_points(self) -> int | None:
-        """Contacts kept per step, the deepest (None: the scene's 64)."""
-        return CONTACT_POINTS[self.task] if self.max_contact_points == "auto" else self.max_contact_points
-
-    @property
-    def ctrl_dt(self) -> float:
-        return 1.0 / self.ctrl_hz
-
-    @property
-    def substeps(self) -> int:
-        return int(round(self.ctrl_dt / 0.005))
-
-    @property
-    def max_steps(self) -> int:
-        secs = self.max_seconds or (15.0 if self.task == "single" else 75.0)
-        return int(round(secs * self.ctrl_hz))
-
-    @property
-    def state_dim(self) -> int:
-        return BLOCK_FEATURES * self.n_blocks + 2
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["model", "home_qpos", "rgba"],
@@ -300,25 +195,11 @@ def set_blocks(sys: Sys, state: State, pos: jax.Array, yaw: jax.Array, color: ja
 
 # ----------------------------------------------------------------------------- observation
 
-def grip_measured(sys: Sys, data: mjx.Data) -> jax.Array:
-    """Gripper closure in [0, 1] for both arms (0 open, 1 closed), from the finger joints."""
-    fq = jnp.stack([data.qpos[jnp.array(f)].mean() for f in sys.idx.finger_qpos])
-    return 1.0 - fq / scene.FINGER_OPEN
-
-
 def tcp_pose(sys: Sys, state: State) -> jax.Array:
     """The measured end-effector pose in the action layout (26,)."""
     d = state.data
     sites = jnp.array(sys.idx.tcp_site)
     return control.join_pose(d.site_xpos[sites], d.site_xmat[sites].reshape(2, 3, 3), grip_measured(sys, d))
-
-
-def block_poses(sys: Sys, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
-    """Block centres (N, 3) and yaw angles (N,)."""
-    geoms = jnp.array(sys.idx.block_geom)
-    pos = data.geom_xpos[geoms]
-    mat = data.geom_xmat[geoms]  # (N, 3, 3)
-    return pos, jnp.arctan2(mat[:, 1, 0], mat[:, 0, 0])
 
 
 def observe(sys: Sys, state: State) -> dict:
@@ -404,59 +285,3 @@ def step(sys: Sys, state: State, action: jax.Array) -> State:
     state = physics(sys, state.replace(target=target, bad_action=state.bad_action | bad), target)
     state = update_metrics(sys, state)
     return state.replace(obs=observe(sys, state))
-
-
-# ----------------------------------------------------------------------------- task metrics
-
-def block_velocities(sys: Sys, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
-    """Block linear (world) and angular (body frame) velocities, (N, 3) each."""
-    dof = jnp.array(sys.idx.block_dof)[:, None]
-    return data.qvel[dof + jnp.arange(3)], data.qvel[dof + 3 + jnp.arange(3)]
-
-
-def held_by(sys: Sys, data: mjx.Data) -> jax.Array:
-    """(N, 2) bool: block i is in the closed gripper of arm k (tasks.held_by)."""
-    pos, _ = block_poses(sys, data)
-    tcp = data.site_xpos[jnp.array(sys.idx.tcp_site)]  # (2, 3)
-    return tasks.held_by(sys.cfg.rules, pos, tcp, grip_measured(sys, data))
-
-
-def block_status(sys: Sys, state: State) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Per block: (sorted, wrong box, dropped) from the simulation state (tasks.block_status)."""
-    pos, _ = block_poses(sys, state.data)
-    lin, _ = block_velocities(sys, state.data)
-    held = jnp.any(held_by(sys, state.data), axis=1)
-    return tasks.block_status(sys.cfg.rules, pos, lin, held, state.block_color, state.swapped)
-
-
-def _placement(sys: Sys, state: State) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """tasks.placement on the simulation state: (release_ok, still, placed now) per block."""
-    pos, _ = block_poses(sys, state.data)
-    lin, ang = block_velocities(sys, state.data)
-    held = jnp.any(held_by(sys, state.data), axis=1)
-    half_z = sys.model.geom_size[jnp.array(sys.idx.block_geom), 2]  # (N,) the blocks' half heights
-    return tasks.placement(sys.cfg.rules, sys.cfg.ctrl_dt, state.release_ok, state.still, pos, lin, ang, half_z,
-                           held, state.block_color, state.swapped)
-
-
-def update_metrics(sys: Sys, state: State) -> State:
-    """Latch the task metrics; once done, an episode's outcome no longer changes.
-
-    `placed` needs its blocks still for a while after they were let go, which outlasts the single
-    instant of rest that makes `success` end the episode; so it may still latch after a success
-    (while the arms go home), but not after a failure, a physics error or the time limit.
-    """
-    srt, wrong, dropped = block_status(sys, state)
-    success, done_now, failure = tasks.outcome(srt, wrong, dropped, state.t >= sys.cfg.max_steps, state.sim_error)
-    keep = state.done  # outcome frozen at the first done
-    pick = lambda old, new: jnp.where(keep, old, new)
-    release_ok, still, placed_now = _placement(sys, state)
-    live = (~state.done | state.success) & ~state.sim_error & (state.t <= sys.cfg.max_steps)
-    placed = state.placed | (live & jnp.all(placed_now))
-    t = state.t * sys.cfg.ctrl_dt
-    return state.replace(
-        sorted=pick(state.sorted, srt), wrong=pick(state.wrong, wrong), dropped=pick(state.dropped, dropped),
-        success=pick(state.success, success), done=state.done | done_now,
-        success_time=pick(state.success_time, jnp.where(success, t, jnp.inf)),
-        failure=pick(state.failure, failure), release_ok=release_ok, still=still, placed=placed,
-        placed_time=jnp.where(placed & ~state.placed, t, state.placed_time).astype(jnp.float32))

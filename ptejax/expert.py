@@ -34,7 +34,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from ptejax import control, env, scene, tasks
+from ptejax import control, env, judge, scene, tasks
 
 GOAL = 5  # per arm: x, y, z, yaw, grip
 HANDOVER = (0.0, -0.19)  # handover spot on the table (reachable by both arms, clear of the block slots)
@@ -247,7 +247,7 @@ def _segment_time(ecfg: ExpertConfig, speed: jax.Array, prev: jax.Array, goal: j
 
 def _segment_table(sys: env.Sys, state: env.State) -> tuple:
     """Every block's segments in block order, then both arms home: (goals, active, dwell, enabled, slow, hold)."""
-    pos, yaw = env.block_poses(sys, state.data)
+    pos, yaw = judge.block_poses(sys, state.data)
     spots = box_spots(state.block_color, state.swapped)  # (N, 2)
     segs = [s for i in range(sys.cfg.n_blocks)
             for s in _block_segments(sys, pos[i, :2], yaw[i], state.block_color[i], state.swapped, spots[i])]

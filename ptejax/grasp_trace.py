@@ -13,7 +13,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import env, rollout
+from ptejax import env, judge, rollout
 from ptejax.control import ACTION_DIM, POSE_DIM
 from ptejax.expert import Z_GRASP
 
@@ -28,7 +28,7 @@ class GraspTrace(rollout.Hook):
         state = carry.state
         pose = env.tcp_pose(sys, state)
         tcp = jnp.stack([pose[:3], pose[POSE_DIM:POSE_DIM + 3]])  # (2, 3)
-        block = env.block_poses(sys, state.data)[0][0]  # (3,)
+        block = judge.block_poses(sys, state.data)[0][0]  # (3,)
         arm = jnp.argmin(jnp.linalg.norm(tcp[:, :2] - block[:2], axis=1))  # the arm over the block
         grips = jnp.array(GRIPS)
         target_z = jnp.stack([state.target[2], state.target[POSE_DIM + 2]])[arm] - Z_GRASP

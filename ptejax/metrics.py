@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import env, tasks
+from ptejax import env, judge, tasks
 
 CLASSES = ("success", "colour_error", "covariate_shift", "dropped_while_grasping", "timeout", "sim_error")
 NEVER = 2**30  # step index of an event that has not happened
@@ -106,7 +106,7 @@ def arms_conflict(mcfg: MetricsConfig, sys: env.Sys, data) -> jax.Array:
 
 def too_fast(mcfg: MetricsConfig, sys: env.Sys, data) -> tuple[jax.Array, jax.Array]:
     """() bool: the physics state is finite; (N,) bool: block i moves faster than anything here can throw it."""
-    vel, _ = env.block_velocities(sys, data)  # (N, 3) linear
+    vel, _ = judge.block_velocities(sys, data)  # (N, 3) linear
     finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
     return finite, jnp.linalg.norm(vel, axis=1) > mcfg.blowup_speed
 
@@ -141,9 +141,9 @@ def _progress(mcfg: MetricsConfig, m: MetricsState, held: jax.Array, pos: jax.Ar
 def _update(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, state: env.State) -> MetricsState:
     """All detectors, one step."""
     t = state.t.astype(jnp.int32)
-    pos, _ = env.block_poses(sys, state.data)
-    held = env.held_by(sys, state.data)  # (N, 2)
-    srt, wrong, off = env.block_status(sys, state)
+    pos, _ = judge.block_poses(sys, state.data)
+    held = judge.held_by(sys, state.data)  # (N, 2)
+    srt, wrong, off = judge.block_status(sys, state)
     lifted_by, best, last = _progress(mcfg, m, held, pos, srt, t)
     free_air = (pos[:, 2] > mcfg.lift_z) & ~jnp.any(held, 1) & ~jnp.any(tasks.in_box(pos, mcfg.box_margin), 1)
     grasp_drop, off_table = m.grasp_drop | free_air, m.off_table | off

@@ -1,6 +1,6 @@
 """The block-sorting task's rules: pure functions of block poses and velocities and the grippers.
 
-The env latches its outcome with them (env.update_metrics) and the failure detectors
+The env latches its outcome with them (judge.update_metrics) and the failure detectors
 (ptejax.metrics) read the same ones, so in-a-box, held, resting, off the table and placed are
 defined once, with one set of thresholds (`Rules`, carried by EnvConfig.rules):
 

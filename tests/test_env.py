@@ -6,7 +6,7 @@ import pytest
 
 from mujoco import mjx
 
-from ptejax import control, env, scene, starts
+from ptejax import control, env, judge, scene, starts
 
 HOME_STEPS = 25  # 1.25 s: enough for a dropped block to settle
 
@@ -153,7 +153,7 @@ def test_bad_config_raises():
 def test_a_physics_blowup_is_kept_out_and_flagged(single_sys, reset, set_blocks):
     """A block thrown at 1e20 m/s makes the solver's state non-finite: the env keeps the last finite one and ends."""
     s = reset(single_sys, jax.random.PRNGKey(0), 0)
-    pos, yaw = env.block_poses(single_sys, s.data)
+    pos, yaw = judge.block_poses(single_sys, s.data)
     s = set_blocks(single_sys, s, pos, yaw, vel=jnp.array([[1e20, 0.0, 0.0]]))
     two = jax.jit(lambda s: (lambda a: (a, env.step(single_sys, a, a.target)))(env.step(single_sys, s, s.target)))
     s1, s2 = two(s)

@@ -171,7 +171,7 @@ def test_progress_counts_each_arm_once():
 
 @pytest.mark.slow
 def test_frozen_once_done(four_sys):
-    """After the env's outcome is final the detectors no longer change (like env.update_metrics)."""
+    """After the env's outcome is final the detectors no longer change (like judge.update_metrics)."""
     @jax.jit
     def late_update(m):
         state = env.reset(four_sys, jax.random.PRNGKey(0), 0).replace(t=jnp.int32(10_000))
