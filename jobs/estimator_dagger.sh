@@ -25,6 +25,8 @@ if [ $TASK = four ]; then
   ALL_EPISODES=${ALL_EPISODES:-100}; HELD=${HELD:-8}
   # A hidden readout and one position scale: on four blocks at rest each read closer (dev CPU, RESULTS.md).
   HIDDEN=${HIDDEN:-512}; POS_STD=${POS_STD-0.05}; STEPS=${STEPS:-100000}; TRAIN_S=${TRAIN_S:-300}
+  # More layouts: on resets alone 4,096 / 8,192 / 16,384 of them read 6.5 / 5.5 / 4.3 mm (dev CPU, RESULTS.md).
+  RESETS=${RESETS:-32768}
 else
   POLICY=${POLICY:-assets/policy}; EST0=${EST0-assets/estimator_single/estimator.npz}; DEMOS=${DEMOS:-1000}
   CLASSIC=${CLASSIC:-400}; DEMO_S=${DEMO_S:-}; EVERY=${EVERY:-1}; EP_S=${EP_S:-}; ONPOLICY=${ONPOLICY:-256}
