@@ -120,7 +120,7 @@ def main(argv=None):
                             keep=estimator.on_table(held_state, n_blocks))
     out = Path(args.out)
     report = {"held_episodes": args.held, "train_episodes": n_eps, "train_resets": args.resets,
-              "train_frames": len(images), "train_frames_off_table": n_off, "steps": res["steps"],
+              "train_frames": len(images), "train_frames_off_table": n_off, "steps": res["steps"], "diverged_at": res["diverged_at"],
               "block_labels": labels, **errs}
     estimator.save(out / "estimator.npz", res["params"], cfg, norm, report)
     io.write_json(out / "errors.json", report)

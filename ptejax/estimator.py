@@ -24,6 +24,8 @@ from ptejax.data import STD_FLOOR
 from ptejax.layers import materialize
 
 KIND = "state_estimator"
+DIVERGED = 100.0  # a call's loss this many times the lowest so far: the fit has diverged (on an H200, a jump
+# from 0.057 to 7e9 within 1,000 steps at lr 5e-4, and the fit never came back below 0.7)
 LAYOUT = ("backbone", "cnn_channels", "gn_groups", "resnet_width", "image_hw", "image_supersample", "state_dim",
           "estimator_hidden")
 
@@ -112,7 +114,10 @@ def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, stat
     """Train on frames images (N, 3, H, 2W, 3) uint8 -> raw states (N, S); stop early at time `deadline`.
     `start` replaces parts of the fresh params (e.g. {"backbone": a probe's}).
 
-    Returns {"params", "loss" (per call, the mean normalised L1), "steps" done}."""
+    A call whose loss is not finite or exceeds DIVERGED x the lowest so far stops the fit: it returns the params
+    that entered the last call of a sane loss, and the step it diverged at (else None).
+
+    Returns {"params", "loss" (per call, the mean normalised L1), "steps" done, "diverged_at"}."""
     if images.shape[0] != state.shape[0] or state.shape[1] != cfg.state_dim:
         raise ValueError(f"images {images.shape} and states {state.shape}: expected (N, 3, H, 2W, 3) and (N, "
                          f"{cfg.state_dim})")
@@ -142,11 +147,18 @@ def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, stat
                                              jax.random.split(k0, ecfg.steps_per_call))
         return params, opt, losses.mean()
 
-    losses, done, total, t0 = [], 0, ecfg.steps, time.time()
+    losses, done, total, t0, sane, diverged = [], 0, ecfg.steps, time.time(), params, None
     while done < total:
+        entering = params
         params, opt, loss = call(params, opt, jax.random.fold_in(k_data, done), jnp.float32(total), imgs, target)
         done += ecfg.steps_per_call
         losses.append(float(loss))
+        if not np.isfinite(losses[-1]) or losses[-1] > DIVERGED * min(losses):
+            diverged = done
+            log(f"estimator step {done}: loss {losses[-1]:.4g} against {min(losses):.4g} at best: diverged; "
+                f"keeping the params of step {max(done - 2 * ecfg.steps_per_call, 0)}")
+            break
+        sane = entering  # its first step's loss (within this call's mean) was sane
         if done == 2 * ecfg.steps_per_call:
             t1 = time.time()  # past the compile
         if deadline is not None and done > 2 * ecfg.steps_per_call:  # fit the rest of the schedule before it
@@ -154,7 +166,8 @@ def fit(key, cfg: act.ACTConfig, ecfg: EstimatorConfig, images: np.ndarray, stat
             total = min(ecfg.steps, max(done, int(done + rate * (deadline - time.time()))))
         if done % log_every < ecfg.steps_per_call:
             log(f"estimator step {done} of {total}: loss {losses[-1]:.4f} ({time.time() - t0:.0f} s)")
-    return {"params": jax.device_get(params), "loss": losses, "steps": done}
+    return {"params": jax.device_get(params if diverged is None else sane), "loss": losses, "steps": done,
+            "diverged_at": diverged}
 
 
 def predict(params, cfg: act.ACTConfig, norm: dict, images: np.ndarray, batch: int = 256) -> np.ndarray:

@@ -224,3 +224,17 @@ def test_fit_stops_at_its_deadline():
     res = estimator.fit(jax.random.PRNGKey(0), cfg, estimator.EstimatorConfig(steps=10000, batch=8, steps_per_call=5),
                         images, state, estimator.state_norm(state), deadline=time.time() - 1.0)
     assert res["steps"] == 15, res["steps"]
+
+
+def test_fit_stops_where_it_diverges_and_keeps_the_sane_params():
+    """A learning rate of 30 blows the loss up within a few steps: the fit stops there and returns params of a
+    sane loss, not the blown-up ones; a sane rate runs to the end."""
+    images, state = squares(64, 0)
+    cfg, norm = tiny(cnn_channels=(8, 8)), estimator.state_norm(state)
+    l1 = lambda p: np.abs((estimator.predict(p, cfg, norm, images) - state) / norm["std"]).mean()  # the fit's loss
+    run = lambda lr, steps: estimator.fit(jax.random.PRNGKey(0), cfg, estimator.EstimatorConfig(
+        steps=steps, batch=64, lr=lr, warmup=1), images, state, norm)
+    ok, bad = run(1e-3, 6), run(30.0, 400)
+    assert ok["diverged_at"] is None and ok["steps"] == 6
+    assert bad["diverged_at"] is not None and bad["steps"] == bad["diverged_at"] < 400, bad["steps"]
+    assert l1(bad["params"]) < 2 * min(bad["loss"]), (l1(bad["params"]), bad["loss"])

@@ -10,12 +10,14 @@ block position: a std of metres says fallen blocks were in its labels, ptejax.es
 With --fit STEPS instead of --estimator: first train a fresh estimator (`small` layout, backbone from the
 perception probe) on --train-resets other resets alone, clean labels by construction, for at most
 --max-seconds; then the same report. It asks whether the readout can place the blocks at rest at all.
+--stages 3 keeps the probe's first three stages only: the readout sees a 6 x 16 grid a pair, not 3 x 8.
 
     python tools/estimator_resets.py --fit 6000 --task four --train-resets 4096 --max-seconds 1500 --out runs/fit.json
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import time
 
@@ -36,6 +38,8 @@ def parse():
     p.add_argument("--position-std", type=float, default=None, help="with --fit: one scale (m) for block positions")
     p.add_argument("--max-seconds", type=float, default=None, help="with --fit: the training's wall-time budget")
     p.add_argument("--probe", default="assets/probe_small/probe.npz", help="with --fit: the backbone's start")
+    p.add_argument("--stages", type=int, default=4, choices=(2, 3, 4),
+                   help="with --fit: the backbone's first STAGES stages of the probe's four (3: a feature grid twice as fine)")
     p.add_argument("--resets", type=int, default=256)
     p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS)
     p.add_argument("--seed", type=int, default=777)
@@ -45,8 +49,11 @@ def parse():
 
 def fit(args, sys_) -> tuple:
     """(params, cfg, norm, training report) of a fresh estimator trained on resets alone."""
-    cfg = act.preset("small", image_hw=sys_.cfg.image_hw, state_dim=sys_.cfg.state_dim,
-                     estimator_hidden=args.hidden)
+    like = act.preset("small", image_hw=sys_.cfg.image_hw, state_dim=sys_.cfg.state_dim,
+                      estimator_hidden=args.hidden)  # the probe's layout
+    cfg = dataclasses.replace(like, cnn_channels=like.cnn_channels[:args.stages])
+    backbone = probe.backbone_params(args.probe, like)
+    backbone = {"stages": backbone["stages"][:args.stages]}  # a stage fewer: stride 8, a grid twice as fine
     keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.train_resets)
     t0 = time.time()
     images, state = probe.frames(sys_, keys, batch=64)
@@ -54,8 +61,8 @@ def fit(args, sys_) -> tuple:
     ecfg = estimator.EstimatorConfig(steps=args.fit, batch=32, lr=5e-4)
     deadline = None if args.max_seconds is None else time.time() + args.max_seconds
     res = estimator.fit(jax.random.PRNGKey(args.seed), cfg, ecfg, images, state, norm, deadline=deadline,
-                        start={"backbone": probe.backbone_params(args.probe, cfg)})
-    return res["params"], cfg, norm, {"steps": res["steps"], "final_loss": float(res["loss"][-1]),
+                        start={"backbone": backbone})
+    return res["params"], cfg, norm, {"steps": res["steps"], "diverged_at": res["diverged_at"], "final_loss": float(res["loss"][-1]),
                                        "seconds": round(time.time() - t0, 1)}
 
 
