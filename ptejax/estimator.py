@@ -204,6 +204,22 @@ def errors(pred: np.ndarray, state: np.ndarray, starts: np.ndarray, lengths: np.
             "flag_accuracy": [float(a) for a in flags.mean(0)], "frames_left_out": int((~k).sum())}
 
 
+def frame_groups(state: np.ndarray, pose: np.ndarray, starts: np.ndarray, lengths: np.ndarray, n_blocks: int) -> dict:
+    """{group: (N, n_blocks) bool}: what each block does in each frame of episodes (starts, lengths), from the
+    true states (N, S) and tcp poses (N, 26). at_start: within 2 mm of where it began; near_tcp: moved and within
+    4 cm of a gripper's centre (grasped, carried); lifted: moved, > 1 cm above its start and no gripper that
+    near (dropped, stacked); moved: set down elsewhere (a box, a push); arm_within_8cm (apart): a gripper in front."""
+    pos = state[:, :n_blocks * env.BLOCK_FEATURES].reshape(len(state), n_blocks, env.BLOCK_FEATURES)[..., :3]
+    start = np.repeat(pos[starts], lengths, axis=0)  # (N, n, 3) each block where its episode began
+    tcp = pose.reshape(len(pose), 2, -1)[:, :, :3]  # (N, 2, 3) the grippers' centres (control.join_pose)
+    d_tcp = np.linalg.norm(pos[:, :, None] - tcp[:, None], axis=-1).min(-1)  # (N, n)
+    still = np.linalg.norm(pos - start, axis=-1) < 0.002
+    near = ~still & (d_tcp < 0.04)
+    lifted = ~still & ~near & (pos[..., 2] - start[..., 2] > 0.01)
+    return {"at_start": still, "near_tcp": near, "lifted": lifted, "moved": ~still & ~near & ~lifted,
+            "arm_within_8cm": d_tcp < 0.08}
+
+
 def save(path, params, cfg: act.ACTConfig, norm: dict, report: dict | None = None):
     """Write a trained estimator: params, layout, the state normalisation it reads out in, and its errors."""
     layout = {k: v for k, v in cfg.to_dict().items() if k in LAYOUT}

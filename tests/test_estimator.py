@@ -238,3 +238,19 @@ def test_fit_stops_where_it_diverges_and_keeps_the_sane_params():
     assert ok["diverged_at"] is None and ok["steps"] == 6
     assert bad["diverged_at"] is not None and bad["steps"] == bad["diverged_at"] < 400, bad["steps"]
     assert l1(bad["params"]) < 2 * min(bad["loss"]), (l1(bad["params"]), bad["loss"])
+
+
+def test_frame_groups_as_constructed():
+    """One episode of 4 frames, one block: at its start; carried in the right gripper; dropped on another block;
+    set down in a box. The left gripper stays far; the right one is 6 cm off in the last frame."""
+    state = np.zeros((4, S), np.float32)
+    state[:, :3] = [[0.2, 0.0, 0.02], [0.25, 0.0, 0.10], [0.30, 0.1, 0.05], [0.35, 0.2, 0.02]]
+    pose = np.zeros((4, 26), np.float32)
+    pose[:, :3] = [-0.5, 0.0, 0.3]  # left tcp
+    pose[:, 13:16] = [[0.2, 0.0, 0.3], [0.25, 0.0, 0.12], [0.5, 0.1, 0.3], [0.35, 0.2, 0.08]]  # right tcp
+    g = estimator.frame_groups(state, pose, np.array([0]), np.array([4]), 1)
+    got = {k: v[:, 0].tolist() for k, v in g.items()}
+    assert got == {"at_start": [True, False, False, False], "near_tcp": [False, True, False, False],
+                   "lifted": [False, False, True, False], "moved": [False, False, False, True],
+                   "arm_within_8cm": [False, True, False, True]}, got
+
