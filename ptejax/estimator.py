@@ -208,7 +208,8 @@ def frame_groups(state: np.ndarray, pose: np.ndarray, starts: np.ndarray, length
     """{group: (N, n_blocks) bool}: what each block does in each frame of episodes (starts, lengths), from the
     true states (N, S) and tcp poses (N, 26). at_start: within 2 mm of where it began; near_tcp: moved and within
     4 cm of a gripper's centre (grasped, carried); lifted: moved, > 1 cm above its start and no gripper that
-    near (dropped, stacked); moved: set down elsewhere (a box, a push); arm_within_8cm (apart): a gripper in front."""
+    near (dropped, stacked); moved: set down elsewhere (a box, a push); apart, arm_within_8cm: a gripper in front,
+    and at_start_arm_far: untouched, no gripper within 8 cm (the arms elsewhere in view)."""
     pos = state[:, :n_blocks * env.BLOCK_FEATURES].reshape(len(state), n_blocks, env.BLOCK_FEATURES)[..., :3]
     start = np.repeat(pos[starts], lengths, axis=0)  # (N, n, 3) each block where its episode began
     tcp = pose.reshape(len(pose), 2, -1)[:, :, :3]  # (N, 2, 3) the grippers' centres (control.join_pose)
@@ -217,7 +218,7 @@ def frame_groups(state: np.ndarray, pose: np.ndarray, starts: np.ndarray, length
     near = ~still & (d_tcp < 0.04)
     lifted = ~still & ~near & (pos[..., 2] - start[..., 2] > 0.01)
     return {"at_start": still, "near_tcp": near, "lifted": lifted, "moved": ~still & ~near & ~lifted,
-            "arm_within_8cm": d_tcp < 0.08}
+            "arm_within_8cm": d_tcp < 0.08, "at_start_arm_far": still & (d_tcp >= 0.08)}
 
 
 def save(path, params, cfg: act.ACTConfig, norm: dict, report: dict | None = None):

@@ -252,5 +252,6 @@ def test_frame_groups_as_constructed():
     got = {k: v[:, 0].tolist() for k, v in g.items()}
     assert got == {"at_start": [True, False, False, False], "near_tcp": [False, True, False, False],
                    "lifted": [False, False, True, False], "moved": [False, False, False, True],
-                   "arm_within_8cm": [False, True, False, True]}, got
+                   "arm_within_8cm": [False, True, False, True],
+                   "at_start_arm_far": [True, False, False, False]}, got
 

@@ -7,7 +7,8 @@ Every frame of every episode of --data (a dataset with images: collect_onpolicy.
 collect_demos.py; frames with a block off the table left out, as training leaves them out), every block,
 in one group by what it does in that frame (the simulator's state; estimator.frame_groups): at its start,
 near a gripper (grasped, carried), lifted with no gripper near (dropped, stacked), moved and set down (a box),
-and, apart, any frame with a gripper within 8 cm (an arm in front of it in the cameras).
+and, apart, any frame with a gripper within 8 cm (an arm in front of it in the cameras) and the untouched
+blocks with no gripper that near (the arms elsewhere in view).
 Reports each group's frame count and median / mean / p90 error (mm). The episodes must be ones the estimator
 did not train on (a fresh collect_onpolicy.py seed) for the figures to say how it reads new episodes.
 """
