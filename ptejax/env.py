@@ -179,6 +179,16 @@ def reset(sys: Sys, key: jax.Array, condition: Any = None) -> State:
     return state.replace(obs=observe(sys, state))
 
 
+def set_arms(sys: Sys, state: State, arm_q: jax.Array) -> State:
+    """Pose both arms at joint angles arm_q (2, 6) (their references too), kinematics only: constructed frames."""
+    qpos = state.data.qpos
+    for a, adr in enumerate(sys.idx.arm_qpos):
+        qpos = qpos.at[jnp.array(adr)].set(arm_q[a])
+    state = state.replace(data=mjx.forward(sys.model, state.data.replace(qpos=qpos)), q_ref=arm_q)
+    state = state.replace(target=tcp_pose(sys, state))
+    return state.replace(obs=observe(sys, state))
+
+
 def set_blocks(sys: Sys, state: State, pos: jax.Array, yaw: jax.Array, color: jax.Array | None = None,
                vel: jax.Array | None = None) -> State:
     """Put blocks at centres pos (N, 3) with yaw (N,) (and linear velocity (N, 3)): constructed states."""

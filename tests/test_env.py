@@ -287,3 +287,23 @@ def test_four_blocks_are_numbered_in_visual_order(four_sys, resets):
     for v, r in zip(vis, rnd):  # the same four blocks (position, yaw, colour), only renumbered
         np.testing.assert_allclose(v, r[np.argsort(key(r[None])[0])], atol=1e-5)
     assert np.all(vis[:, :2, 5] == 0) and np.all(vis[:, 2:, 5] == 1)  # yellow first
+
+
+@pytest.mark.slow
+def test_set_arms_poses_the_tcp_as_mujoco_does(single_sys, state0):
+    """Arms posed off home by env.set_arms: the observed tcp pose is MuJoCo's (C) forward kinematics of the same
+    joint angles, the block does not move, and the references follow."""
+    import mujoco
+    q = state0.q_ref + jnp.array([[0.3, -0.2, 0.25, 0.1, -0.3, 0.2], [-0.25, 0.2, -0.1, 0.3, 0.2, -0.2]])
+    posed = jax.jit(env.set_arms)(single_sys, state0, q)
+    m = scene.build(1)
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(posed.data.qpos)
+    mujoco.mj_forward(m, d)
+    pose = np.asarray(posed.obs["pose"]).reshape(2, 13)
+    for a, site in enumerate(single_sys.idx.tcp_site):
+        np.testing.assert_allclose(pose[a, :3], d.site_xpos[site], atol=1e-4)
+    moved = np.linalg.norm(pose[:, :3] - np.asarray(state0.obs["pose"]).reshape(2, 13)[:, :3], axis=1)
+    assert (moved > 0.05).all(), moved  # the constructed pose is not home's
+    np.testing.assert_allclose(np.asarray(posed.obs["state"]), np.asarray(state0.obs["state"]), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(posed.q_ref), np.asarray(q))

@@ -1,5 +1,6 @@
 """The perception probe: it must find a bright square's position in synthetic images."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -102,3 +103,17 @@ def test_shipped_probe_fits_the_small_camera_policy():
     assert norm is not None and len(norm["mean"]) == 2
     with pytest.raises(checkpoint.CheckpointError, match="image_hw"):
         probe.backbone_params(path, act.preset("small", state_dim=7, image_hw=(96, 128)))
+
+
+@pytest.mark.slow
+def test_resets_with_posed_arms_keep_the_labels_and_move_the_wrist_views():
+    """probe.frames(arm_jitter=): the same blocks (labels), the arms elsewhere: the wrist pairs (cameras on the
+    arms) change most, the head pair a little (the arms in it)."""
+    from ptejax import env
+    sys_ = env.make(env.EnvConfig(task="single", image_hw=(16, 16)))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    im0, st0 = probe.frames(sys_, keys, batch=2)
+    im1, st1 = probe.frames(sys_, keys, batch=2, arm_jitter=0.3)
+    np.testing.assert_array_equal(st0, st1)
+    changed = (im0 != im1).any(-1).mean(axis=(0, 2, 3))  # (3,) the share of pixels changed per pair
+    assert changed[1:].min() > 0.3 and 0 < changed[0] < changed[1:].min(), changed

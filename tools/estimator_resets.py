@@ -11,6 +11,8 @@ With --fit STEPS instead of --estimator: first train a fresh estimator (`small` 
 perception probe) on --train-resets other resets alone, clean labels by construction, for at most
 --max-seconds; then the same report. It asks whether the readout can place the blocks at rest at all.
 --stages 3 keeps the probe's first three stages only: the readout sees a 6 x 16 grid a pair, not 3 x 8.
+--arm-jitter RAD trains on resets with the arms posed at random about home (clean labels, arms in view);
+--save keeps the fitted estimator (for tools/estimator_frames.py).
 
     python tools/estimator_resets.py --fit 6000 --task four --train-resets 4096 --max-seconds 1500 --out runs/fit.json
 """
@@ -40,6 +42,9 @@ def parse():
     p.add_argument("--probe", default="assets/probe_small/probe.npz", help="with --fit: the backbone's start")
     p.add_argument("--stages", type=int, default=4, choices=(2, 3, 4),
                    help="with --fit: the backbone's first STAGES stages of the probe's four (3: a feature grid twice as fine)")
+    p.add_argument("--arm-jitter", type=float, default=0.0, metavar="RAD",
+                   help="with --fit: its training resets with each arm joint posed within RAD of home (arms in view)")
+    p.add_argument("--save", default=None, help="with --fit: write the trained estimator here (estimator.npz)")
     p.add_argument("--resets", type=int, default=256)
     p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS)
     p.add_argument("--seed", type=int, default=777)
@@ -56,7 +61,7 @@ def fit(args, sys_) -> tuple:
     backbone = {"stages": backbone["stages"][:args.stages]}  # a stage fewer: stride 8, a grid twice as fine
     keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.train_resets)
     t0 = time.time()
-    images, state = probe.frames(sys_, keys, batch=64)
+    images, state = probe.frames(sys_, keys, batch=64, arm_jitter=args.arm_jitter)
     norm = estimator.state_norm(state, sys_.cfg.n_blocks, args.position_std)
     ecfg = estimator.EstimatorConfig(steps=args.fit, batch=32, lr=5e-4)
     deadline = None if args.max_seconds is None else time.time() + args.max_seconds
@@ -80,6 +85,8 @@ def main():
     sys_ = env.make(env.EnvConfig(task=task, image_hw=hw, image_supersample=ss, block_order=args.block_order))
     if args.fit is not None:
         params, cfg, norm, trained = fit(args, sys_)
+        if args.save:
+            estimator.save(args.save, params, cfg, norm, {"trained_on_resets": trained, "config": vars(args)})
     images, state = probe.frames(sys_, jax.random.split(jax.random.PRNGKey(args.seed), args.resets), batch=64)
     pos = lambda s: s[:, :n * env.BLOCK_FEATURES].reshape(len(s), n, env.BLOCK_FEATURES)[..., :3]
     p, t = pos(estimator.predict(params, cfg, norm, images)), pos(state)
