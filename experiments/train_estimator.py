@@ -29,6 +29,9 @@ def parse(argv=None):
     p.add_argument("--data", required=True, nargs="+", help="demonstration datasets with images")
     p.add_argument("--held", type=int, default=8, help="the last dataset's last HELD episodes are held out")
     p.add_argument("--resets", type=int, default=0, help="fresh resets added to the training frames")
+    p.add_argument("--posed-resets", type=int, default=0,
+                   help="more fresh resets, with each arm joint posed within --arm-jitter of home (arms in view)")
+    p.add_argument("--arm-jitter", type=float, default=0.35, metavar="RAD", help="with --posed-resets")
     p.add_argument("--every", type=int, default=1,
                    help="keep every EVERY-th control step of each episode (long four-block episodes; held-out ones too; "
                         "a set recorded with collect_onpolicy.py --every is strided only by what is left)")
@@ -55,8 +58,9 @@ def parse(argv=None):
                                          steps_per_call=args.steps_per_call)
     except ValueError as e:
         p.error(str(e))
-    if args.held < 1 or args.resets < 0 or args.every < 1:
-        p.error(f"--held {args.held} / --resets {args.resets} / --every {args.every}: need held >= 1, resets >= 0, every >= 1")
+    if args.held < 1 or args.resets < 0 or args.posed_resets < 0 or args.every < 1:
+        p.error(f"--held {args.held} / --resets {args.resets} / --posed-resets {args.posed_resets} / --every {args.every}: "
+                "need held >= 1, resets >= 0, posed resets >= 0, every >= 1")
     return args, ecfg
 
 
@@ -92,18 +96,19 @@ def main(argv=None):
     n_eps = sum(len(o.lengths) for o in train_sets) + len(ds.lengths) - args.held
     held_images, held_state = ds.arrays["images"][cut:].copy(), ds.arrays["state"][cut:].copy()
     del train_sets, ds.arrays  # the frames live on in the concatenation (and on the device): no third copy
-    if args.resets:
-        task = next(name for name, n in env.TASKS.items() if n == n_blocks)
-        sys = env.make(env.EnvConfig(task=task, image_hw=hw, image_supersample=ss))
-        r_img, r_state = probe.frames(sys, jax.random.split(jax.random.PRNGKey(args.seed + 1), args.resets), batch=256)
-        images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
+    task = next(name for name, n in env.TASKS.items() if n == n_blocks)
+    for n, jitter, k in ((args.resets, 0.0, args.seed + 1), (args.posed_resets, args.arm_jitter, args.seed + 2)):
+        if n:
+            sys = env.make(env.EnvConfig(task=task, image_hw=hw, image_supersample=ss))
+            r_img, r_state = probe.frames(sys, jax.random.split(jax.random.PRNGKey(k), n), batch=256, arm_jitter=jitter)
+            images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
     if labels == "canonical":
         state, held_state = estimator.canonical(state, n_blocks), estimator.canonical(held_state, n_blocks)
     seen = estimator.on_table(state, n_blocks)  # a block fallen off the table is in no image: its frames go
     n_off = int((~seen).sum())
     if n_off:
         images, state = images[seen], state[seen]
-    print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets; {n_off} with a block off the "
+    print(f"{len(images)} training frames ({n_eps} episodes, {args.resets} resets, {args.posed_resets} posed; {n_off} with a block off the "
           f"table left out), blocks labelled in {labels} order, "
           f"{len(held_state)} held ({args.held} episodes); {time.time() - t0:.0f} s", flush=True)
     norm = estimator.state_norm(state, n_blocks, args.position_std)
@@ -119,7 +124,7 @@ def main(argv=None):
     errs = estimator.errors(pred, held_state, ds.starts[-args.held:] - cut, ds.lengths[-args.held:], n_blocks,
                             keep=estimator.on_table(held_state, n_blocks))
     out = Path(args.out)
-    report = {"held_episodes": args.held, "train_episodes": n_eps, "train_resets": args.resets,
+    report = {"held_episodes": args.held, "train_episodes": n_eps, "train_resets": args.resets, "train_posed_resets": args.posed_resets,
               "train_frames": len(images), "train_frames_off_table": n_off, "steps": res["steps"], "diverged_at": res["diverged_at"],
               "block_labels": labels, **errs}
     estimator.save(out / "estimator.npz", res["params"], cfg, norm, report)

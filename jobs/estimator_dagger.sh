@@ -15,6 +15,8 @@
 #     DEADLINE=5000 OUT=/tmp/dg R=/tmp/dg/r bash jobs/estimator_dagger.sh   (CPU check)
 # OBATCH: on-policy episodes a batch (480 at once ran an H100 out of memory, a 29.9 GiB allocation; 160 take 70 s).
 # HIDDEN: the estimator readout's hidden units (0: linear). POS_STD: one normalisation scale (m) for block positions.
+# POSED: more resets with the arms posed at random about home (on four blocks, for untouched blocks with the arms
+#   elsewhere in view: 29 mm against 75 mm from plain resets alone, dev CPU); 0 by default, not yet run on a GPU.
 #   ONLY_DATA=1 stops once the demonstrations and the state policy's episodes are made (a call of their own).
 # Back in $OUT: log.txt, results.tgz (errors, loss, sweeps), est_<i>.npz (each estimator: 0.75 MB, ~10 MB with 512 hidden units).
 set -u
@@ -33,7 +35,7 @@ else
   CLASSIC=${CLASSIC:-400}; DEMO_S=${DEMO_S:-}; EVERY=${EVERY:-1}; EP_S=${EP_S:-}; ONPOLICY=${ONPOLICY:-256}
   STATE_EPS=${STATE_EPS:-256}; ALL_EPISODES=${ALL_EPISODES:-200}; HELD=${HELD:-16}
 fi
-ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
+POSED=${POSED:-0}; ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
 BATCH=${BATCH:-128}; HIDDEN=${HIDDEN:-0}; POS_STD=${POS_STD-}; OBATCH=${OBATCH:-160}; NPC=${NPC:-20}; IMAGE_SIZE=${IMAGE_SIZE:-64x48}
 EPISODES=${EPISODES:-100}; PROBE=${PROBE:-assets/probe_small/probe.npz}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
@@ -45,7 +47,7 @@ onpolicy() {  # onpolicy POLICY EPISODES SEED OUT [flags]
   [ -f $4/manifest.json ] || run $(( 50 + SLACK )) python experiments/collect_onpolicy.py --policy $1 --episodes $2 \
     --batch $(( $2 < OBATCH ? $2 : OBATCH )) --seed $3 --every $EVERY ${EP_S:+--seconds $EP_S} --out $4 "${@:5}"; }
 train() {  # train OUT INIT_FLAGS...: the estimator on every set so far
-  run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS \
+  run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS --posed-resets $POSED \
     --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S --hidden $HIDDEN ${POS_STD:+--position-std $POS_STD} "${@:2}" \
     --compose $POLICY --out $1; }
 measure() {  # measure POLICY OUT: f = 0 over the four conditions
