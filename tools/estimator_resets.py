@@ -44,6 +44,8 @@ def parse():
                    help="with --fit: the backbone's first STAGES stages of the probe's four (3: a feature grid twice as fine)")
     p.add_argument("--arm-jitter", type=float, default=0.0, metavar="RAD",
                    help="with --fit: its training resets with each arm joint posed within RAD of home (arms in view)")
+    p.add_argument("--train-posed", type=int, default=0, metavar="N",
+                   help="with --fit: N more training resets with the arms posed within 0.35 rad (or --arm-jitter)")
     p.add_argument("--save", default=None, help="with --fit: write the trained estimator here (estimator.npz)")
     p.add_argument("--resets", type=int, default=256)
     p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS)
@@ -62,6 +64,10 @@ def fit(args, sys_) -> tuple:
     keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.train_resets)
     t0 = time.time()
     images, state = probe.frames(sys_, keys, batch=64, arm_jitter=args.arm_jitter)
+    if args.train_posed:
+        posed = jax.random.split(jax.random.PRNGKey(args.seed + 2), args.train_posed)
+        p_img, p_state = probe.frames(sys_, posed, batch=64, arm_jitter=args.arm_jitter or 0.35)
+        images, state = np.concatenate([images, p_img]), np.concatenate([state, p_state])
     norm = estimator.state_norm(state, sys_.cfg.n_blocks, args.position_std)
     ecfg = estimator.EstimatorConfig(steps=args.fit, batch=32, lr=5e-4)
     deadline = None if args.max_seconds is None else time.time() + args.max_seconds
