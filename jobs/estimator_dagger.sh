@@ -10,7 +10,9 @@
 #   bash jobs/estimator_dagger.sh
 #   TASK=four bash jobs/estimator_dagger.sh      # assets/policy_four_state; every EVERY-th frame of 60 s episodes
 #   TASK=four DEMOS=0 STATE_EPS=320 ITERS=2 bash jobs/estimator_dagger.sh   # no demonstrations: the state policy's own
-#                                                episodes (the next four-block run, over calls on one warm machine)
+#                                                episodes (over calls on one warm machine; ~0.45 s an episode on an H200)
+#   TASK=four DEMOS=0 STATE_EPS=1280 POSED=16384 ITERS=2 bash jobs/estimator_dagger.sh   # the next four-block run:
+#                                                more episode scenes, and resets with the arms posed (RESULTS.md)
 #   TASK=four DEMOS=4 DEMO_S=50 ONPOLICY=4 STATE_EPS=4 RESETS=8 STEPS=4 HELD=1 ALL_EPISODES=4 ITERS=1 EP_S=3 BATCH=8 NPC=1 SLACK=900 \
 #     DEADLINE=5000 OUT=/tmp/dg R=/tmp/dg/r bash jobs/estimator_dagger.sh   (CPU check)
 # OBATCH: on-policy episodes a batch (480 at once ran an H100 out of memory, a 29.9 GiB allocation; 160 take 70 s).
@@ -44,7 +46,7 @@ PACK_EXTRA=pack_estimators
 source jobs/lib.sh
 D=runs/demos_${TASK}_${DEMOS}_s0; DC=runs/demos_${TASK}_classic_${CLASSIC}_s1
 onpolicy() {  # onpolicy POLICY EPISODES SEED OUT [flags]
-  [ -f $4/manifest.json ] || run $(( 50 + SLACK )) python experiments/collect_onpolicy.py --policy $1 --episodes $2 \
+  [ -f $4/manifest.json ] || run $(( 50 + SLACK + $2 / 2 )) python experiments/collect_onpolicy.py --policy $1 --episodes $2 \
     --batch $(( $2 < OBATCH ? $2 : OBATCH )) --seed $3 --every $EVERY ${EP_S:+--seconds $EP_S} --out $4 "${@:5}"; }
 train() {  # train OUT INIT_FLAGS...: the estimator on every set so far
   run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS --posed-resets $POSED \
