@@ -38,6 +38,8 @@ def parse(argv=None):
     p.add_argument("--like", default="small", choices=sorted(act.PRESETS), help="the backbone layout of this preset")
     p.add_argument("--hidden", type=int, default=0,
                    help="the readout's hidden GELU units (0: linear; act.ACTConfig.estimator_hidden)")
+    p.add_argument("--keypoints", type=int, default=0, metavar="K",
+                   help="K spatial-softmax keypoints an eye instead of the flattened grid (act.ACTConfig.estimator_keypoints)")
     p.add_argument("--position-std", type=float, default=None, metavar="M",
                    help="one normalisation scale (m) for every block position coordinate (default: each its std)")
     p.add_argument("--init-backbone", default=None, metavar="PROBE", help="start the backbone from a saved probe")
@@ -89,7 +91,7 @@ def main(argv=None):
     hw, ss, _ = layout(m)
     n_blocks = (m["state_dim"] - 2) // env.BLOCK_FEATURES
     cfg = act.preset(args.like, image_hw=hw, image_supersample=ss, state_dim=m["state_dim"],
-                     estimator_hidden=args.hidden)
+                     estimator_hidden=args.hidden, estimator_keypoints=args.keypoints)
     cut = int(ds.starts[-args.held])  # the held episodes' first frame
     images = np.concatenate([o.arrays["images"] for o in train_sets] + [ds.arrays["images"][:cut]])
     state = np.concatenate([o.arrays["state"] for o in train_sets] + [ds.arrays["state"][:cut]])

@@ -32,7 +32,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from ptejax import backbone
+from ptejax import backbone, keypoints
 from ptejax.layers import Init, dense, dense_spec, materialize, split
 from ptejax.transformer import dec_layer_spec, decoder, enc_layer_spec, encoder, stack_spec, transformer_flops
 
@@ -65,6 +65,9 @@ class ACTConfig:
     # hidden layer of H units first. Four blocks are numbered by where they are (starts.visual_key), and "the
     # first yellow block's x" is a min over the grid that no linear map of it computes.
     estimator_hidden: int = 0
+    # K > 0: the readout reads K spatial-softmax keypoints per eye (ptejax/keypoints.py) instead of the flattened
+    # grid: each block's estimate from where its detector fires, not from the whole scene.
+    estimator_keypoints: int = 0
     image_hw: tuple = (48, 64)  # (H, W) of ONE eye; a stereo pair is (H, 2W)
     image_supersample: int = 1  # how the env renders them: rays per pixel side (env.EnvConfig; the data's)
     chunk: int = 25
@@ -112,6 +115,8 @@ class ACTConfig:
             raise ValueError(f"aux_state_weight={self.aux_state_weight}: expected a finite number >= 0")
         if not (isinstance(self.estimator_hidden, int) and self.estimator_hidden >= 0):
             raise ValueError(f"estimator_hidden={self.estimator_hidden!r}: expected an int >= 0 (0: a linear readout)")
+        if not (isinstance(self.estimator_keypoints, int) and self.estimator_keypoints >= 0):
+            raise ValueError(f"estimator_keypoints={self.estimator_keypoints!r}: expected an int >= 0 (0: the flat grid)")
         if self.state_from_images and not self.use_state:
             raise ValueError("state_from_images=True needs use_state=True (the estimate feeds the state tokens)")
         f = self.state_block_features
@@ -289,17 +294,20 @@ def prep_images(images, cfg):
 
 def estimator_spec(cfg, out_dim: int) -> dict:
     """The image state estimator: a backbone of cfg's layout and a readout of the three pairs' feature grids
-    (linear, or through cfg.estimator_hidden GELU units)."""
+    (flattened, or cfg.estimator_keypoints keypoints per eye; linear, or through cfg.estimator_hidden GELU units)."""
     h, w, c = backbone.feature_shape(cfg)
-    d_in, hid = CAMERAS * h * w * c, cfg.estimator_hidden
+    k, hid = cfg.estimator_keypoints, cfg.estimator_hidden
+    d_in = keypoints.out_dim(2 * CAMERAS, k) if k else CAMERAS * h * w * c
+    p = {"backbone": backbone.spec(cfg)} | ({"keypoints": keypoints.spec(c, k)} if k else {})
     if not hid:
-        return {"backbone": backbone.spec(cfg), "out": dense_spec(d_in, out_dim)}
-    return {"backbone": backbone.spec(cfg), "hidden": dense_spec(d_in, hid), "out": dense_spec(hid, out_dim)}
+        return p | {"out": dense_spec(d_in, out_dim)}
+    return p | {"hidden": dense_spec(d_in, hid), "out": dense_spec(hid, out_dim)}
 
 
 def estimate(p, cfg, images):
     """(3, H, 2W, 3) images of ONE observation step -> the estimator's normalised reading (out_dim,)."""
-    f = backbone.apply(p["backbone"], prep_images(images, cfg), cfg).reshape(-1)  # (3 * h * w * C,)
+    f = backbone.apply(p["backbone"], prep_images(images, cfg), cfg)  # (3, h, w, C)
+    f = keypoints.apply(p["keypoints"], f, cfg) if "keypoints" in p else f.reshape(-1)
     if "hidden" in p:
         f = jax.nn.gelu(dense(p["hidden"], f, cfg, jnp.float32))  # (H,)
     return dense(p["out"], f, cfg, jnp.float32)

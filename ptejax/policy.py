@@ -120,7 +120,7 @@ def compose(state_policy, estimator_file, dst, half: bool = False) -> act.ACTCon
     eparams, ecfg, enorm, emeta = estimator.load(estimator_file)
     layout = {k: getattr(ecfg, k) for k in estimator.LAYOUT}
     diff = [f"{k}: estimator {v!r}, policy {getattr(pcfg, k)!r}" for k, v in layout.items()
-            if getattr(pcfg, k) != v and (k == "state_dim" or (pcfg.use_images and k != "estimator_hidden"))]
+            if getattr(pcfg, k) != v and (k == "state_dim" or (pcfg.use_images and not k.startswith("estimator_")))]
     # image tokens share the backbone's layout; the readout is the estimator's own
     if diff:
         raise checkpoint.CheckpointError(f"{estimator_file} does not fit {src}: " + "; ".join(diff))

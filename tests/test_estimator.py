@@ -91,17 +91,18 @@ def test_errors_as_constructed():
     assert e["flag_accuracy"] == [5 / 6, 1.0] and e["colour_accuracy"] == 1.0
 
 
-@pytest.fixture(scope="module", params=[0, 12], ids=["linear", "hidden"])
+@pytest.fixture(scope="module", params=[{}, {"estimator_hidden": 12}, {"estimator_hidden": 12, "estimator_keypoints": 3}],
+                ids=["linear", "hidden", "keypoints"])
 def composed(tmp_path_factory, request):
     """A tiny state policy and a tiny estimator (random inits: exactness needs no training), composed; the
-    estimator's readout linear or through hidden units."""
+    estimator's readout linear, through hidden units, or of keypoints."""
     d = tmp_path_factory.mktemp("compose")
     eps, lengths, seeds = data.synthetic(2, t_max=10, state_dim=S, image_hw=(16, 16), seed=0)
     ds = data.from_episodes(eps, lengths, seeds)
     pcfg = tiny(use_images=False)
     checkpoint.save(d / "state.npz", {"params": act.init(jax.random.PRNGKey(1), pcfg)},
                     {"config": {"model": pcfg.to_dict()}, "norm": data.norm_to_json(ds.norm)})
-    ecfg = tiny(estimator_hidden=request.param)
+    ecfg = tiny(**request.param)
     enorm = estimator.state_norm(np.random.default_rng(0).normal(2.0, 3.0, (50, S)))  # not the policy's
     eparams = jax.device_get(estimator.init(jax.random.PRNGKey(2), ecfg))
     estimator.save(d / "est.npz", eparams, ecfg, enorm, {"note": "random"})

@@ -37,6 +37,8 @@ def parse():
     p.add_argument("--task", default="four", choices=sorted(env.TASKS), help="with --fit")
     p.add_argument("--train-resets", type=int, default=4096, help="with --fit")
     p.add_argument("--hidden", type=int, default=0, help="with --fit: the readout's hidden units (0: linear)")
+    p.add_argument("--keypoints", type=int, default=0, metavar="K",
+                   help="with --fit: K spatial-softmax keypoints an eye instead of the flattened grid (act.ACTConfig.estimator_keypoints)")
     p.add_argument("--position-std", type=float, default=None, help="with --fit: one scale (m) for block positions")
     p.add_argument("--max-seconds", type=float, default=None, help="with --fit: the training's wall-time budget")
     p.add_argument("--probe", default="assets/probe_small/probe.npz", help="with --fit: the backbone's start")
@@ -57,7 +59,7 @@ def parse():
 def fit(args, sys_) -> tuple:
     """(params, cfg, norm, training report) of a fresh estimator trained on resets alone."""
     like = act.preset("small", image_hw=sys_.cfg.image_hw, state_dim=sys_.cfg.state_dim,
-                      estimator_hidden=args.hidden)  # the probe's layout
+                      estimator_hidden=args.hidden, estimator_keypoints=args.keypoints)  # the probe's layout
     cfg = dataclasses.replace(like, cnn_channels=like.cnn_channels[:args.stages])
     backbone = probe.backbone_params(args.probe, like)
     backbone = {"stages": backbone["stages"][:args.stages]}  # a stage fewer: stride 8, a grid twice as fine
