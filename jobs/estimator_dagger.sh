@@ -15,8 +15,10 @@
 #                                                more episode scenes, and resets with the arms posed (RESULTS.md)
 #   TASK=four DEMOS=4 DEMO_S=50 ONPOLICY=4 STATE_EPS=4 RESETS=8 STEPS=4 HELD=1 ALL_EPISODES=4 ITERS=1 EP_S=3 BATCH=8 NPC=1 SLACK=900 \
 #     DEADLINE=5000 OUT=/tmp/dg R=/tmp/dg/r bash jobs/estimator_dagger.sh   (CPU check)
+# STATE_CHUNK: the state policy's episodes a collection (seeds 99, 1099, ...; 640 take ~300 s on an H200).
 # OBATCH: on-policy episodes a batch (480 at once ran an H100 out of memory, a 29.9 GiB allocation; 160 take 70 s).
-# HIDDEN: the estimator readout's hidden units (0: linear). POS_STD: one normalisation scale (m) for block positions.
+# HIDDEN: the estimator readout's hidden units (0: linear). KEYPOINTS: K spatial-softmax keypoints an eye
+#   read instead of the flattened grid (0: the grid; ptejax/keypoints.py). POS_STD: one normalisation scale (m) for block positions.
 # POSED: more resets with the arms posed at random about home (on four blocks, for untouched blocks with the arms
 #   elsewhere in view: 29 mm against 75 mm from plain resets alone, dev CPU); 0 by default, not yet run on a GPU.
 #   ONLY_DATA=1 stops once the demonstrations and the state policy's episodes are made (a call of their own).
@@ -37,8 +39,8 @@ else
   CLASSIC=${CLASSIC:-400}; DEMO_S=${DEMO_S:-}; EVERY=${EVERY:-1}; EP_S=${EP_S:-}; ONPOLICY=${ONPOLICY:-256}
   STATE_EPS=${STATE_EPS:-256}; ALL_EPISODES=${ALL_EPISODES:-200}; HELD=${HELD:-16}
 fi
-POSED=${POSED:-0}; ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
-BATCH=${BATCH:-128}; HIDDEN=${HIDDEN:-0}; POS_STD=${POS_STD-}; OBATCH=${OBATCH:-160}; NPC=${NPC:-20}; IMAGE_SIZE=${IMAGE_SIZE:-64x48}
+POSED=${POSED:-0}; KEYPOINTS=${KEYPOINTS:-0}; ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
+BATCH=${BATCH:-128}; HIDDEN=${HIDDEN:-0}; POS_STD=${POS_STD-}; OBATCH=${OBATCH:-160}; STATE_CHUNK=${STATE_CHUNK:-640}; NPC=${NPC:-20}; IMAGE_SIZE=${IMAGE_SIZE:-64x48}
 EPISODES=${EPISODES:-100}; PROBE=${PROBE:-assets/probe_small/probe.npz}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 pack_estimators() { cp $R/est_*.npz $OUT/ 2>/dev/null; true; }
@@ -50,7 +52,7 @@ onpolicy() {  # onpolicy POLICY EPISODES SEED OUT [flags]
     --batch $(( $2 < OBATCH ? $2 : OBATCH )) --seed $3 --every $EVERY ${EP_S:+--seconds $EP_S} --out $4 "${@:5}"; }
 train() {  # train OUT INIT_FLAGS...: the estimator on every set so far
   run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS --posed-resets $POSED \
-    --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S --hidden $HIDDEN ${POS_STD:+--position-std $POS_STD} "${@:2}" \
+    --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S --hidden $HIDDEN --keypoints $KEYPOINTS ${POS_STD:+--position-std $POS_STD} "${@:2}" \
     --compose $POLICY --out $1; }
 measure() {  # measure POLICY OUT: f = 0 over the four conditions
   [ -f $2/results.json ] && return
@@ -65,9 +67,15 @@ measure() {  # measure POLICY OUT: f = 0 over the four conditions
 [ $DEMOS -eq 0 ] || [ -f $D/manifest.json ] || { log "no demonstrations: stop"; exit 1; }
 hw=$IMAGE_SIZE; [ $DEMOS -eq 0 ] || \
   hw=$(python -c "import json; c = json.load(open('$D/manifest.json'))['config']; print('%dx%d' % tuple(c['image_hw'][::-1]))")
-onpolicy $POLICY $STATE_EPS 99 $R/onpolicy_state --image-size $hw
+state_sets=""  # the state policy's episodes, STATE_CHUNK a collection (each one a call's work at most)
+for k in $(seq 0 $(( (STATE_EPS - 1) / STATE_CHUNK ))); do
+  n=$(( STATE_EPS - k * STATE_CHUNK )); [ $n -gt $STATE_CHUNK ] && n=$STATE_CHUNK
+  d=$R/onpolicy_state$( [ $k -gt 0 ] && echo _$k ); state_sets="$state_sets $d"
+  onpolicy $POLICY $n $(( 99 + 1000 * k )) $d --image-size $hw
+done
+for d in $state_sets; do [ -f $d/manifest.json ] || { log "$d not made yet (deadline): stop"; exit 0; }; done
 [ "${ONLY_DATA:-0}" = 1 ] && { log "ONLY_DATA=1: the data is made, stop"; exit 0; }
-sets="$R/onpolicy_state $( [ $CLASSIC -gt 0 ] && echo $DC ) $( [ $DEMOS -gt 0 ] && echo $D )"
+sets="$state_sets $( [ $CLASSIC -gt 0 ] && echo $DC ) $( [ $DEMOS -gt 0 ] && echo $D )"
 if [ ! -f $R/est_0.npz ]; then
   if [ -n "$EST0" ]; then cp $EST0 $R/est_0.npz
   else train $R/train_0 --init-backbone $PROBE; cp $R/train_0/estimator.npz $R/est_0.npz 2>/dev/null
