@@ -57,6 +57,9 @@ def parse():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS,
                    help="how the blocks are numbered at reset (random: the order before 2026-12-22)")
+    p.add_argument("--hold", type=float, default=0.0, metavar="M",
+                   help="a camera policy (state estimator + state policy): read each block whose estimate stays within M "
+                        "metres of its first one there (rollout.hold_still; 0: off)")
     p.add_argument("--video-f", type=int, nargs="*", default=None,
                    help="one video per f (default: the first two f; no values: no videos)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
@@ -94,7 +97,7 @@ def main():
     batch = device_batch(args.batch, len(fs) * episodes)
     mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
     out, wall, sys_ = fb.run_policy(policy.load(args.policy), fs, episodes, args.m, args.seed, batch, mcfg, args.seconds,
-                                   args.block_order)
+                                   args.block_order, args.hold)
     print(f"{len(out['f'])} policy episodes x {sys_.cfg.max_steps} steps in {wall:.0f} s incl. compile "
           f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")
     demo, demo_out, demo_wall = None, None, 0.0

@@ -72,6 +72,16 @@ class PolicySpec:
 
     act_cfg: Any  # act.ACTConfig
     newest_first: bool = True
+    # > 0 (m), for a perceive-then-act policy (state_from_images): a block whose estimate stays within `hold` of
+    # its first one is read there (hold_still); 0: every step's estimate as it is.
+    hold: float = 0.0
+
+    def __post_init__(self):
+        """One clear line for a hold the policy cannot use."""
+        if not (np.isfinite(self.hold) and self.hold >= 0):
+            raise ValueError(f"hold={self.hold}: expected a finite distance >= 0 (m)")
+        if self.hold and not self.act_cfg.state_from_images:
+            raise ValueError(f"hold={self.hold}: only a policy reading a state estimator (state_from_images) holds blocks")
 
 
 @jax.tree_util.register_dataclass
@@ -84,6 +94,7 @@ class Carry:
     prev: dict  # the policy's observation at t-1
     ok: jax.Array  # () bool: every action so far was a valid, finite selection
     bias: jax.Array  # (N, 3) added to the block positions the policy reads (a perception error; zeros: none)
+    first: jax.Array  # (N, F) each block's first estimate (PolicySpec.hold; NaN until the first step)
 
 
 def policy_obs(obs: dict, act_cfg) -> dict:
@@ -111,6 +122,27 @@ def perception_bias(keys: jax.Array, sigmas, n_blocks: int) -> jax.Array:
     return jnp.asarray(sigmas, jnp.float32)[:, None, None] * unit
 
 
+def hold_still(params, act_cfg, norm, obs: dict, first: jax.Array, hold: float) -> tuple[dict, jax.Array]:
+    """A perceive-then-act policy's two steps of images (obs: history) read by its estimator, each block whose
+    estimated position is within `hold` of its first estimate (N, F) read as first estimated (NaN: the first
+    step's t-1, the reset, sets it). A block no gripper moved has not moved, and at the reset, the arms at home,
+    the estimator reads best. Returns (the inner state policy's observation, first)."""
+    est = jax.vmap(lambda x: act.estimate(params["estimator"], act_cfg, x))(obs["images"])  # (2, S) normalised
+    state = est * norm["state"]["std"] + norm["state"]["mean"]
+    n, f = first.shape
+    blocks = state[:, :n * f].reshape(2, n, f)
+    first = jnp.where(jnp.isnan(first), blocks[0], first)
+    near = jnp.linalg.norm(blocks[..., :3] - first[:, :3], axis=-1) < hold  # (2, N)
+    blocks = jnp.where(near[..., None], first, blocks)
+    state = jnp.concatenate([blocks.reshape(2, n * f), state[:, n * f:]], axis=1)
+    return {**{k: v for k, v in obs.items() if k != "images" or act_cfg.use_images}, "state": state}, first
+
+
+def inner(act_cfg):
+    """The state policy inside a perceive-then-act one: it reads obs["state"], an estimate made outside."""
+    return dataclasses.replace(act_cfg, state_from_images=False)
+
+
 def history(prev: dict, cur: dict) -> dict:
     """Stack the observations at t-1 and t: each leaf (2, ...)."""
     return jax.tree.map(lambda a, b: jnp.stack([a, b]), prev, cur)
@@ -123,16 +155,21 @@ def init(sys: env.Sys, spec: PolicySpec, key, condition, start=None, bias=None) 
     if start is not None:
         state = env.set_blocks(sys, state, start[0], start[1])
     bias = jnp.zeros((sys.cfg.n_blocks, 3)) if bias is None else jnp.asarray(bias, jnp.float32)
+    first = jnp.full((sys.cfg.n_blocks, env.BLOCK_FEATURES), jnp.nan)
     return Carry(state=state, ens=executor.init(spec.act_cfg.chunk),
-                 prev=perceive(state.obs, spec.act_cfg, bias), ok=jnp.array(True), bias=bias)
+                 prev=perceive(state.obs, spec.act_cfg, bias), ok=jnp.array(True), bias=bias, first=first)
 
 
 def step(sys: env.Sys, spec: PolicySpec, params, norm, lane: executor.Lane, carry: Carry) -> Carry:
     """One closed-loop control step of one env: observe -> ACT (z = 0) -> action selection -> physics."""
     cur = perceive(carry.state.obs, spec.act_cfg, carry.bias)
-    chunk = act.infer(params, spec.act_cfg, norm, history(carry.prev, cur))  # (k, 26)
+    obs, first = history(carry.prev, cur), carry.first
+    if spec.hold:
+        obs, first = hold_still(params, spec.act_cfg, norm, obs, first, spec.hold)
+    chunk = act.infer(params, inner(spec.act_cfg) if spec.hold else spec.act_cfg, norm, obs)  # (k, 26)
     ens, a, ok = executor.act(carry.ens, chunk, lane, newest_first=spec.newest_first)
-    return Carry(state=env.step(sys, carry.state, a), ens=ens, prev=cur, ok=carry.ok & ok, bias=carry.bias)
+    return Carry(state=env.step(sys, carry.state, a), ens=ens, prev=cur, ok=carry.ok & ok, bias=carry.bias,
+                 first=first)
 
 
 @dataclasses.dataclass(frozen=True)

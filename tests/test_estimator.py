@@ -256,3 +256,22 @@ def test_frame_groups_as_constructed():
                    "arm_within_8cm": [False, True, False, True],
                    "at_start_arm_far": [True, False, False, False]}, got
 
+
+
+def test_hold_still_reads_the_composed_policy_or_the_first_estimate(composed):
+    """A hold of ~0 reads every step's estimate: the chunk equals the composed policy's own; a hold of 100 m
+    reads each block where the first step's (t-1) estimate put it, the flags still from each step."""
+    d, ds, _, _ = composed
+    params, cfg, norm = policy.load(d / "composed.npz")
+    obs = rollout.policy_obs({k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "images")}, cfg)
+    nan = jnp.full((1, env.BLOCK_FEATURES), jnp.nan)
+    seen, first = rollout.hold_still(params, cfg, norm, obs, nan, 1e-9)
+    np.testing.assert_allclose(act.infer(params, rollout.inner(cfg), norm, seen), act.infer(params, cfg, norm, obs),
+                               rtol=1e-4, atol=1e-4)
+    held, first2 = rollout.hold_still(params, cfg, norm, obs, nan, 100.0)
+    np.testing.assert_allclose(first, first2)
+    np.testing.assert_allclose(held["state"][1, :env.BLOCK_FEATURES], seen["state"][0, :env.BLOCK_FEATURES], rtol=1e-6)
+    np.testing.assert_allclose(held["state"][:, env.BLOCK_FEATURES:], seen["state"][:, env.BLOCK_FEATURES:])
+    assert np.abs(np.asarray(seen["state"][1] - seen["state"][0])).max() > 1e-4  # the two steps read differently
+    with pytest.raises(ValueError, match="only a policy reading a state estimator"):
+        rollout.PolicySpec(act_cfg=tiny(use_images=False), hold=0.04)
