@@ -57,9 +57,9 @@ def parse():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS,
                    help="how the blocks are numbered at reset (random: the order before 2026-12-22)")
-    p.add_argument("--hold", type=float, default=0.0, metavar="M",
+    p.add_argument("--hold", type=float, default=None, metavar="M",
                    help="a camera policy (state estimator + state policy): read each block whose estimate stays within M "
-                        "metres of its first one there (rollout.hold_still; 0: off)")
+                        "metres of its first one there (rollout.hold_still; 0: off; default: the policy's own, policy.hold)")
     p.add_argument("--video-f", type=int, nargs="*", default=None,
                    help="one video per f (default: the first two f; no values: no videos)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
@@ -96,6 +96,7 @@ def main():
     fs, episodes, n_exp = sizes(args)
     batch = device_batch(args.batch, len(fs) * episodes)
     mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
+    args.hold = policy.hold(args.policy) if args.hold is None else args.hold  # recorded in the config as used
     out, wall, sys_ = fb.run_policy(policy.load(args.policy), fs, episodes, args.m, args.seed, batch, mcfg, args.seconds,
                                    args.block_order, args.hold)
     print(f"{len(out['f'])} policy episodes x {sys_.cfg.max_steps} steps in {wall:.0f} s incl. compile "

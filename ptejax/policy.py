@@ -106,9 +106,10 @@ def warm_start(path, cfg, key=None) -> tuple:
     return params, norm
 
 
-def compose(state_policy, estimator_file, dst, half: bool = False) -> act.ACTConfig:
+def compose(state_policy, estimator_file, dst, half: bool = False, hold: float = 0.0) -> act.ACTConfig:
     """Write a perceive-then-act camera policy: the policy at `state_policy` reading, at every step, the
-    state that the saved estimator (ptejax/estimator.py) reads off the images, never the simulator's.
+    state that the saved estimator (ptejax/estimator.py) reads off the images, never the simulator's;
+    `hold` (m) is recorded as the rollouts' default (rollout.PolicySpec.hold; policy.hold).
 
     The estimator's readout is refolded into the policy's state normalisation (exact); returns the config."""
     src = resolve(state_policy)
@@ -125,12 +126,26 @@ def compose(state_policy, estimator_file, dst, half: bool = False) -> act.ACTCon
     if diff:
         raise checkpoint.CheckpointError(f"{estimator_file} does not fit {src}: " + "; ".join(diff))
     cfg = dataclasses.replace(pcfg, state_from_images=True, **layout)
+    rollout_hold_check(hold)
     params, _, norm = load(src)
     tree = jax.device_get(params) | {"estimator": estimator.renormalised(eparams, enorm, jax.device_get(norm["state"]))}
     if half:
         tree = jax.tree.map(lambda v: v.astype(np.float16) if v.dtype == np.float32 else v, tree)
     meta = {k: v for k, v in meta.items() if k not in checkpoint.OWN_KEYS}
     meta = {**meta, "config": {**meta["config"], "model": cfg.to_dict()}, "params_dtype": "float16" if half else "float32",
-            "composed": {"state_policy": str(src), "estimator": str(estimator_file), "estimator_report": emeta.get("report", {})}}
+            "composed": {"state_policy": str(src), "estimator": str(estimator_file), "estimator_report": emeta.get("report", {}),
+                         "hold": float(hold)}}
     checkpoint.save(dst, {"params": tree}, meta)
     return cfg
+
+
+def rollout_hold_check(hold) -> None:
+    """One clear line for a hold that is no distance."""
+    if not (np.isfinite(hold) and hold >= 0):
+        raise ValueError(f"hold={hold}: expected a finite distance >= 0 (m)")
+
+
+def hold(path) -> float:
+    """The hold (m) a composed policy is rolled out with by default (compose's; 0 for every other policy)."""
+    _, meta = checkpoint.read(resolve(path))
+    return float(meta.get("composed", {}).get("hold", 0.0))

@@ -275,3 +275,12 @@ def test_hold_still_reads_the_composed_policy_or_the_first_estimate(composed):
     assert np.abs(np.asarray(seen["state"][1] - seen["state"][0])).max() > 1e-4  # the two steps read differently
     with pytest.raises(ValueError, match="only a policy reading a state estimator"):
         rollout.PolicySpec(act_cfg=tiny(use_images=False), hold=0.04)
+
+
+def test_compose_records_its_hold(composed, tmp_path):
+    d, _, _, _ = composed
+    policy.compose(d / "state.npz", d / "est.npz", tmp_path / "held.npz", hold=0.04)
+    assert policy.hold(tmp_path / "held.npz") == 0.04 and policy.hold(d / "composed.npz") == 0.0
+    assert policy.hold(d / "state.npz") == 0.0
+    with pytest.raises(ValueError, match="hold=-1.0: expected a finite distance"):
+        policy.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=-1.0)
