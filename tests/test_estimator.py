@@ -284,3 +284,31 @@ def test_compose_records_its_hold(composed, tmp_path):
     assert policy.hold(d / "state.npz") == 0.0
     with pytest.raises(ValueError, match="hold=-1.0: expected a finite distance"):
         policy.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=-1.0)
+
+
+@pytest.mark.slow  # one rendered four-block reset compile
+def test_shipped_four_block_camera_policy_reads_the_blocks_and_heads_for_the_first():
+    """assets/policy_four_camera: the four-block state policy reading the estimator, with its hold; at fresh
+    resets (rendered here, on the CPU) it reads the blocks to a few millimetres, and the chunk it
+    predicts from that reading ends with a hand over block 0, as the state policy's does from the true state."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    params, cfg, norm = policy.load(root / "assets" / "policy_four_camera")
+    assert cfg.state_from_images and cfg.state_dim == 26 and policy.hold(root / "assets" / "policy_four_camera") == 0.06
+    sys_ = env.make(env.EnvConfig(task="four", image_hw=cfg.image_hw))
+    nan = jnp.full((4, env.BLOCK_FEATURES), jnp.nan)
+
+    def start(key, cond):
+        o = env.reset(sys_, key, cond).obs
+        obs = rollout.history(*[rollout.policy_obs(o, cfg)] * 2)
+        seen, _ = rollout.hold_still(params, cfg, norm, obs, nan, 0.06)
+        chunk = act.infer(params, rollout.inner(cfg), norm, seen)  # (k, 26)
+        blocks = lambda s: s[:24].reshape(4, env.BLOCK_FEATURES)[:, :3]
+        return blocks(seen["state"][1]), blocks(o["state"]), chunk[-1]
+
+    seen, true, end = jax.jit(jax.vmap(start))(jax.random.split(jax.random.PRNGKey(7), 8), jnp.arange(8) % 4)
+    err = np.linalg.norm(np.asarray(seen) - np.asarray(true), axis=-1) * 1000  # (8, 4) mm
+    assert np.median(err) < 6 and err.max() < 20, err  # 3.4 and 10.3 mm when shipped
+    hands = np.stack([np.asarray(end)[:, 0:2], np.asarray(end)[:, 13:15]], 1)  # (8, 2 arms, xy)
+    dist = np.linalg.norm(hands - np.asarray(true)[:, None, 0, :2], axis=2).min(1)
+    assert (dist < 0.03).sum() >= 6, dist
