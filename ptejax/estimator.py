@@ -221,10 +221,14 @@ def frame_groups(state: np.ndarray, pose: np.ndarray, starts: np.ndarray, length
             "arm_within_8cm": d_tcp < 0.08, "at_start_arm_far": still & (d_tcp >= 0.08)}
 
 
-def save(path, params, cfg: act.ACTConfig, norm: dict, report: dict | None = None):
-    """Write a trained estimator: params, layout, the state normalisation it reads out in, and its errors."""
+def save(path, params, cfg: act.ACTConfig, norm: dict, report: dict | None = None, half: bool = False):
+    """Write a trained estimator: params, layout, the state normalisation it reads out in, and its errors;
+    half=True stores the params in float16 (load upcasts them)."""
     layout = {k: v for k, v in cfg.to_dict().items() if k in LAYOUT}
+    if half:
+        params = jax.tree.map(lambda v: np.asarray(v, np.float16) if np.asarray(v).dtype == np.float32 else v, params)
     checkpoint.save(path, {"params": params}, {"kind": KIND, "layout": layout, "report": report or {},
+                                               "params_dtype": "float16" if half else "float32",
                                                "norm": {k: np.asarray(v).tolist() for k, v in norm.items()}})
 
 
@@ -239,6 +243,8 @@ def load(path) -> tuple:
         norm = {k: np.asarray(meta["norm"][k], np.float32) for k in ("mean", "std")}
     except (KeyError, TypeError, ValueError) as e:
         raise checkpoint.CheckpointError(f"{path}: bad estimator metadata ({e!r})") from None
+    if meta.get("params_dtype") == "float16":  # a half-size export: upcast to the model's dtype
+        flat = {k: v.astype(np.float32) if v.dtype == np.float16 else v for k, v in flat.items()}
     like = {"params": jax.eval_shape(lambda: init(jax.random.PRNGKey(0), cfg))}
     return checkpoint.build(flat, like, path)["params"], cfg, norm, meta
 

@@ -135,6 +135,19 @@ def test_composed_half_is_close(composed, tmp_path):
     assert np.abs(np.asarray(a32) - np.asarray(a16)).max() < 2e-2 * (np.abs(np.asarray(a32)).max() + 1)
 
 
+def test_estimator_half_export_reads_close(composed, tmp_path):
+    """A float16 estimator file loads as float32 and reads the images within float16 rounding of the original."""
+    d, ds, _, (eparams, ecfg, enorm) = composed
+    estimator.save(tmp_path / "half.npz", eparams, ecfg, enorm, half=True)
+    flat, meta = checkpoint.read(tmp_path / "half.npz")
+    assert meta["params_dtype"] == "float16" and {v.dtype for v in flat.values()} <= {np.dtype(np.float16), np.dtype(np.int32)}
+    p16, c16, n16, _ = estimator.load(tmp_path / "half.npz")
+    assert all(v.dtype == np.float32 for v in jax.tree.leaves(p16))
+    want = estimator.predict(eparams, ecfg, enorm, ds.arrays["images"][3:5])
+    got = estimator.predict(p16, c16, n16, ds.arrays["images"][3:5])
+    np.testing.assert_allclose(got, want, rtol=2e-2, atol=2e-2 * float(np.abs(want).max()))
+
+
 def test_compose_refuses_misfits(composed, tmp_path):
     d, _, _, (eparams, ecfg, enorm) = composed
     with pytest.raises(checkpoint.CheckpointError, match="not a state policy"):
