@@ -23,7 +23,7 @@ from pathlib import Path
 
 import jax
 
-from ptejax import control, env, io, policy, rollout, speedups
+from ptejax import control, env, io, policy, speedups
 
 DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy"
 PRESETS = {  # adaptive parameters after small CPU runs (docs/speedups.md); rise = 1 unless given
@@ -61,11 +61,11 @@ def parse_control(text: str) -> control.ControlConfig:
     return control.ControlConfig(**kw)
 
 
-def run_block(sys, pol, settings, args, tags) -> tuple[list, list, float]:
-    """One (policy, env): its settings as one program -> (table rows, episode rows, wall s)."""
+def run_block(sys, pol, path, settings, args, tags) -> tuple[list, list, float]:
+    """One (policy at `path`, env): its settings as one program -> (table rows, episode rows, wall s)."""
     params, act_cfg, norm = pol
     t0 = time.time()
-    out = speedups.run(sys, rollout.PolicySpec(act_cfg=act_cfg), params, norm, settings, args.episodes,
+    out = speedups.run(sys, policy.spec(path, act_cfg), params, norm, settings, args.episodes,
                        args.seed, args.condition)
     wall = time.time() - t0
     print(f"{tags}: {len(settings)} settings x {args.episodes} episodes in {wall:.1f} s incl. compile")
@@ -121,13 +121,14 @@ def videos(table, blocks, args, outdir: Path) -> None:
     """The fastest successful setting of each method: its first successful episode."""
     from ptejax import video
     for r in speedups.fastest(table):
-        sys, (params, act_cfg, norm), settings, eps = blocks[(r["policy"], r["control"])]
+        sys, path, settings, eps = blocks[(r["policy"], r["control"])]
+        params, act_cfg, norm = policy.load(path)
         s = next(s for s in settings if s.text == r["setting"])
         ep = next(e["episode"] for e in eps if e["setting"] == s.text and e["success"])
         name = f"{r['policy']}_{r['control']}_{s.text}".replace(":", "_").replace(",", "_").replace("=", "")
         video.policy_video_of(sys, params, act_cfg, norm, args.condition, 0, 0.05, args.seed,
                               outdir / f"{name[:120]}.mp4", episode=ep, lane=speedups.one_lane(s, act_cfg.chunk),
-                              label=f"{r['policy']} {r['control']} {s.text}")
+                              label=f"{r['policy']} {r['control']} {s.text}", hold=policy.hold(path))
 
 
 def merge(p, runs: list[str], outdir: Path) -> None:
@@ -203,19 +204,20 @@ def main():
     make = lambda pol, c=control.ControlConfig(): env.make(env.EnvConfig(task=args.task, **pol[1].env_images, control=c,
                                                                      max_seconds=args.seconds))
     name = lambda path: Path(path).stem if Path(path).name != "ckpt" else Path(path).parent.name
-    jobs = [(make(base), base, settings, {"policy": name(args.policy), "control": "default"})]
+    jobs = [(make(base), args.policy, settings, {"policy": name(args.policy), "control": "default"})]
     if ctrl:
-        jobs.append((make(base, ctrl), base, ctrl_settings, {"policy": name(args.policy), "control": "raised"}))
-    jobs += [(make(policies[path]), policies[path], extra[path], {"policy": name(path), "control": "default"})
+        jobs.append((make(base, ctrl), args.policy, ctrl_settings, {"policy": name(args.policy), "control": "raised"}))
+    jobs += [(make(policies[path]), path, extra[path], {"policy": name(path), "control": "default"})
              for path in args.policies]
     outdir = Path(args.out)
     table, episodes, blocks, walls = [], [], {}, []
-    for i, (sys, pol, ss, tags) in enumerate(jobs):
-        rows, eps, wall = run_block(sys, pol, ss, args, tags)
+    for i, (sys, path, ss, tags) in enumerate(jobs):
+        rows, eps, wall = run_block(sys, policies[path], path, ss, args, tags)
         table, episodes = speedups.add_speedup(table + rows, (table + rows)[0]), episodes + eps
         walls.append(wall)
-        blocks[(tags["policy"], tags["control"])] = (sys, pol, ss, eps)
+        blocks[(tags["policy"], tags["control"])] = (sys, path, ss, eps)
         config = {**vars(args), "settings": [s.text for s in settings], "control_limits": repr(ctrl),
+                  "holds": {path: policy.hold(path) for path in policies},
                   "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()), "wall_s": walls,
                   "reference": table[0]["setting"], "max_steps": jobs[0][0].cfg.max_steps,
                   "blocks_done": f"{i + 1} of {len(jobs)}"}  # written after each program: a cut job keeps its rows

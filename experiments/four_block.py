@@ -118,7 +118,7 @@ def main():
     for f in (fs[:2] if args.video_f is None else args.video_f):
         from ptejax import video
         video.policy_video(args.policy, "four", "all", f, args.m, args.seed, outdir / f"episode_f{f:02d}.mp4",
-                           max_steps=sys_.cfg.max_steps)
+                           max_steps=sys_.cfg.max_steps, hold=args.hold)
     print(f"wrote {outdir}/results.json, table.csv, episodes.csv, four_block.png and the videos")
 
 

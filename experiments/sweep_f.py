@@ -31,7 +31,7 @@ def run(policy_path: str, fs: list[int], episodes: int, task: str, condition: st
     sys = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
     lay = sweep.layout(variants, fs, episodes)
     t0 = time.time()
-    out = rollout.policy_episodes(sys, rollout.PolicySpec(act_cfg=act_cfg), params, norm,
+    out = rollout.policy_episodes(sys, policy.spec(policy_path, act_cfg), params, norm,
                                   sweep.episode_keys(seed, lay["episode"]), sweep.conditions(lay["episode"], condition),
                                   sweep.lanes(lay, m), sys.cfg.max_steps)
     out = jax.tree.map(lambda x: np.asarray(x)[:lay["n"]], out)

@@ -28,7 +28,7 @@ def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
     params, act_cfg, norm = loaded
     shape, color, _ = objects.OBJECTS[name]
     sys_ = objects.object_sys(cfg, shape, color)
-    spec = rollout.PolicySpec(act_cfg=act_cfg)
+    spec = policy.spec(args.policy, act_cfg)
     lanes = np.arange(len(args.f) * args.episodes_run)
     f_lane, ep = np.repeat(args.f, args.episodes_run), lanes % args.episodes_run
     keys = sweep.episode_keys(args.seed, ep)
@@ -105,7 +105,7 @@ def object_video(name: str, loaded, cfg: env.EnvConfig, args, out: Path) -> None
     sys_ = objects.object_sys(cfg, shape, color)
     key = sweep.episode_keys(args.seed, [0])[0]
     pos, yaw = objects.layouts(jax.random.PRNGKey(args.seed + 1), 1, shape.half[2], args.layout)
-    spec = rollout.PolicySpec(act_cfg=act_cfg)
+    spec = policy.spec(args.policy, act_cfg)
     carry = jax.jit(lambda k, p, y: rollout.init(sys_, spec, k, 0, (p, y)))(key, pos[0], yaw[0])
     aux = (params, norm, jax.tree.map(lambda x: x[0], executor.lanes([args.f[0]], args.m)))
     label = f"{name} | basic | PTE f={args.f[0]}"

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, checkpoint, data, estimator
+from ptejax import act, checkpoint, data, estimator, rollout
 
 CKPT = "ckpt/ckpt.npz"  # a run's latest checkpoint, relative to its folder
 BEST = "ckpt_best/ckpt.npz"  # its best checkpoint by closed-loop success
@@ -149,3 +149,11 @@ def hold(path) -> float:
     """The hold (m) a composed policy is rolled out with by default (compose's; 0 for every other policy)."""
     _, meta = checkpoint.read(resolve(path))
     return float(meta.get("composed", {}).get("hold", 0.0))
+
+
+def spec(path, act_cfg, hold: float | None = None) -> rollout.PolicySpec:
+    """The rollout spec of the policy saved at `path` (act_cfg as load returns it), with its own hold unless
+    `hold` (m) is given: every closed loop of a composed policy is then the one it was measured with."""
+    hold = globals()["hold"](path) if hold is None else hold
+    rollout_hold_check(hold)
+    return rollout.PolicySpec(act_cfg=act_cfg, hold=float(hold))

@@ -297,6 +297,12 @@ def test_compose_records_its_hold(composed, tmp_path):
     assert policy.hold(d / "state.npz") == 0.0
     with pytest.raises(ValueError, match="hold=-1.0: expected a finite distance"):
         policy.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=-1.0)
+    # the rollout spec every script builds from a saved policy carries its hold unless one is given
+    _, cfg, _ = policy.load(tmp_path / "held.npz")
+    assert policy.spec(tmp_path / "held.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, hold=0.04)
+    assert policy.spec(tmp_path / "held.npz", cfg, hold=0.0).hold == 0.0
+    with pytest.raises(ValueError, match="hold=nan: expected a finite distance"):
+        policy.spec(tmp_path / "held.npz", cfg, hold=float("nan"))
 
 
 @pytest.mark.slow  # one rendered four-block reset compile
