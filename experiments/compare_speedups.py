@@ -128,7 +128,7 @@ def videos(table, blocks, args, outdir: Path) -> None:
         name = f"{r['policy']}_{r['control']}_{s.text}".replace(":", "_").replace(",", "_").replace("=", "")
         video.policy_video_of(sys, params, act_cfg, norm, args.condition, 0, 0.05, args.seed,
                               outdir / f"{name[:120]}.mp4", episode=ep, lane=speedups.one_lane(s, act_cfg.chunk),
-                              label=f"{r['policy']} {r['control']} {s.text}", hold=policy.hold(path))
+                              label=f"{r['policy']} {r['control']} {s.text}", spec=policy.spec(path, act_cfg))
 
 
 def merge(p, runs: list[str], outdir: Path) -> None:
@@ -217,7 +217,7 @@ def main():
         walls.append(wall)
         blocks[(tags["policy"], tags["control"])] = (sys, path, ss, eps)
         config = {**vars(args), "settings": [s.text for s in settings], "control_limits": repr(ctrl),
-                  "holds": {path: policy.hold(path) for path in policies},
+                  "readers": {path: policy.reader(policy.spec(path, pol[1])) for path, pol in policies.items()},
                   "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()), "wall_s": walls,
                   "reference": table[0]["setting"], "max_steps": jobs[0][0].cfg.max_steps,
                   "blocks_done": f"{i + 1} of {len(jobs)}"}  # written after each program: a cut job keeps its rows

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import cli, env, expert, metrics, policy, rollout_metrics, starts, sweep
+from ptejax import cli, env, expert, metrics, policy, rollout_metrics, starts, sweep, track
 from ptejax import four_block as fb
 
 
@@ -60,6 +60,9 @@ def parse():
     p.add_argument("--hold", type=float, default=None, metavar="M",
                    help="a camera policy (state estimator + state policy): read each block whose estimate stays within M "
                         "metres of its first one there (rollout.hold_still; 0: off; default: the policy's own, policy.hold)")
+    p.add_argument("--track", action="store_true",
+                   help="a camera policy: read each block where its estimator first saw it, or in the gripper holding it "
+                        "(ptejax/track.py; default: the policy's own, policy.tracking; --hold M turns it off)")
     p.add_argument("--video-f", type=int, nargs="*", default=None,
                    help="one video per f (default: the first two f; no values: no videos)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
@@ -96,9 +99,11 @@ def main():
     fs, episodes, n_exp = sizes(args)
     batch = device_batch(args.batch, len(fs) * episodes)
     mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
-    args.hold = policy.hold(args.policy) if args.hold is None else args.hold  # recorded in the config as used
-    out, wall, sys_ = fb.run_policy(policy.load(args.policy), fs, episodes, args.m, args.seed, batch, mcfg, args.seconds,
-                                   args.block_order, args.hold)
+    loaded = policy.load(args.policy)
+    spec = policy.spec(args.policy, loaded[1], args.hold, track.TrackConfig() if args.track else "own")
+    args.hold, args.track = spec.hold, policy.reader(spec)["track"]  # recorded in the config as used
+    out, wall, sys_ = fb.run_policy(loaded, fs, episodes, args.m, args.seed, batch, mcfg, args.seconds,
+                                   args.block_order, spec.hold, spec.track)
     print(f"{len(out['f'])} policy episodes x {sys_.cfg.max_steps} steps in {wall:.0f} s incl. compile "
           f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")
     demo, demo_out, demo_wall = None, None, 0.0
@@ -118,7 +123,7 @@ def main():
     for f in (fs[:2] if args.video_f is None else args.video_f):
         from ptejax import video
         video.policy_video(args.policy, "four", "all", f, args.m, args.seed, outdir / f"episode_f{f:02d}.mp4",
-                           max_steps=sys_.cfg.max_steps, hold=args.hold)
+                           max_steps=sys_.cfg.max_steps, spec=spec)
     print(f"wrote {outdir}/results.json, table.csv, episodes.csv, four_block.png and the videos")
 
 

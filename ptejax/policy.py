@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, checkpoint, data, estimator, rollout
+from ptejax import act, checkpoint, data, estimator, rollout, track
 
 CKPT = "ckpt/ckpt.npz"  # a run's latest checkpoint, relative to its folder
 BEST = "ckpt_best/ckpt.npz"  # its best checkpoint by closed-loop success
@@ -106,10 +106,12 @@ def warm_start(path, cfg, key=None) -> tuple:
     return params, norm
 
 
-def compose(state_policy, estimator_file, dst, half: bool = False, hold: float = 0.0) -> act.ACTConfig:
+def compose(state_policy, estimator_file, dst, half: bool = False, hold: float = 0.0,
+            tracking: track.TrackConfig | None = None) -> act.ACTConfig:
     """Write a perceive-then-act camera policy: the policy at `state_policy` reading, at every step, the
     state that the saved estimator (ptejax/estimator.py) reads off the images, never the simulator's;
-    `hold` (m) is recorded as the rollouts' default (rollout.PolicySpec.hold; policy.hold).
+    `hold` (m) or `tracking` is recorded as the rollouts' default (rollout.PolicySpec.hold / .track;
+    policy.hold, policy.tracking).
 
     The estimator's readout is refolded into the policy's state normalisation (exact); returns the config."""
     src = resolve(state_policy)
@@ -126,7 +128,7 @@ def compose(state_policy, estimator_file, dst, half: bool = False, hold: float =
     if diff:
         raise checkpoint.CheckpointError(f"{estimator_file} does not fit {src}: " + "; ".join(diff))
     cfg = dataclasses.replace(pcfg, state_from_images=True, **layout)
-    rollout_hold_check(hold)
+    rollout.PolicySpec(act_cfg=cfg, hold=hold, track=tracking)  # one clear line for a hold or track it cannot use
     params, _, norm = load(src)
     tree = jax.device_get(params) | {"estimator": estimator.renormalised(eparams, enorm, jax.device_get(norm["state"]))}
     if half:
@@ -134,15 +136,9 @@ def compose(state_policy, estimator_file, dst, half: bool = False, hold: float =
     meta = {k: v for k, v in meta.items() if k not in checkpoint.OWN_KEYS}
     meta = {**meta, "config": {**meta["config"], "model": cfg.to_dict()}, "params_dtype": "float16" if half else "float32",
             "composed": {"state_policy": str(src), "estimator": str(estimator_file), "estimator_report": emeta.get("report", {}),
-                         "hold": float(hold)}}
+                         "hold": float(hold), "track": None if tracking is None else dataclasses.asdict(tracking)}}
     checkpoint.save(dst, {"params": tree}, meta)
     return cfg
-
-
-def rollout_hold_check(hold) -> None:
-    """One clear line for a hold that is no distance."""
-    if not (np.isfinite(hold) and hold >= 0):
-        raise ValueError(f"hold={hold}: expected a finite distance >= 0 (m)")
 
 
 def hold(path) -> float:
@@ -151,9 +147,27 @@ def hold(path) -> float:
     return float(meta.get("composed", {}).get("hold", 0.0))
 
 
-def spec(path, act_cfg, hold: float | None = None) -> rollout.PolicySpec:
-    """The rollout spec of the policy saved at `path` (act_cfg as load returns it), with its own hold unless
-    `hold` (m) is given: every closed loop of a composed policy is then the one it was measured with."""
-    hold = globals()["hold"](path) if hold is None else hold
-    rollout_hold_check(hold)
-    return rollout.PolicySpec(act_cfg=act_cfg, hold=float(hold))
+def tracking(path) -> track.TrackConfig | None:
+    """The track a composed policy is rolled out with by default (compose's; None for every other policy)."""
+    _, meta = checkpoint.read(resolve(path))
+    cfg = meta.get("composed", {}).get("track")
+    try:
+        return None if cfg is None else track.TrackConfig(**cfg)
+    except TypeError as e:
+        raise checkpoint.CheckpointError(f"{path}: bad track in its metadata ({e})") from None
+
+
+def spec(path, act_cfg, hold: float | None = None, tracking="own") -> rollout.PolicySpec:
+    """The rollout spec of the policy saved at `path` (act_cfg as load returns it), read as it was measured:
+    its own hold and track, unless `hold` (m; a hold given turns its own track off) or `tracking` (a
+    track.TrackConfig, or None: off) is given."""
+    if tracking == "own":
+        tracking = globals()["tracking"](path) if hold is None else None
+    if hold is None:
+        hold = 0.0 if tracking is not None else globals()["hold"](path)
+    return rollout.PolicySpec(act_cfg=act_cfg, hold=float(hold), track=tracking)
+
+
+def reader(spec: rollout.PolicySpec) -> dict:
+    """How a spec reads the blocks, for a results file: {"hold": m, "track": its config or None}."""
+    return {"hold": spec.hold, "track": None if spec.track is None else dataclasses.asdict(spec.track)}

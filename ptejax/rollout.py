@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, distributed, ensemble, env, executor, expert
+from ptejax import act, distributed, ensemble, env, executor, expert, track
 
 
 def expert_step(sys: env.Sys, plan: expert.Plan, state: env.State, noise=None):
@@ -75,13 +75,24 @@ class PolicySpec:
     # > 0 (m), for a perceive-then-act policy (state_from_images): a block whose estimate stays within `hold` of
     # its first one is read there (hold_still); 0: every step's estimate as it is.
     hold: float = 0.0
+    # a track.TrackConfig, for a perceive-then-act policy: each block read where the estimator first saw it, or
+    # in the gripper holding it (ptejax/track.py); None: the estimator's reading (with `hold`)
+    track: Any = None
 
     def __post_init__(self):
-        """One clear line for a hold the policy cannot use."""
+        """One clear line for a hold or a track the policy cannot use."""
         if not (np.isfinite(self.hold) and self.hold >= 0):
             raise ValueError(f"hold={self.hold}: expected a finite distance >= 0 (m)")
-        if self.hold and not self.act_cfg.state_from_images:
-            raise ValueError(f"hold={self.hold}: only a policy reading a state estimator (state_from_images) holds blocks")
+        if (self.hold or self.track is not None) and not self.act_cfg.state_from_images:
+            raise ValueError(f"hold={self.hold}, track={self.track}: only a policy reading a state estimator "
+                             "(state_from_images) holds or tracks blocks")
+        if self.hold and self.track is not None:
+            raise ValueError(f"hold={self.hold} and track={self.track}: one or the other")
+
+    @property
+    def reads_estimate(self) -> bool:
+        """The inner state policy reads an estimate made outside it (hold_still or the track)."""
+        return bool(self.hold) or self.track is not None
 
 
 @jax.tree_util.register_dataclass
@@ -95,6 +106,7 @@ class Carry:
     ok: jax.Array  # () bool: every action so far was a valid, finite selection
     bias: jax.Array  # (N, 3) added to the block positions the policy reads (a perception error; zeros: none)
     first: jax.Array  # (N, F) each block's first estimate (PolicySpec.hold; NaN until the first step)
+    track: Any = None  # track.Track (PolicySpec.track) or None
 
 
 def policy_obs(obs: dict, act_cfg) -> dict:
@@ -138,6 +150,17 @@ def hold_still(params, act_cfg, norm, obs: dict, first: jax.Array, hold: float) 
     return {**{k: v for k, v in obs.items() if k != "images" or act_cfg.use_images}, "state": state}, first
 
 
+def tracked(params, act_cfg, norm, cfg, trk, prev: dict, cur: dict) -> tuple[dict, Any]:
+    """A perceive-then-act policy's observation from the track: this step's images read by its estimator, the
+    blocks tracked by the arms' pose (track.update). Returns (the inner state policy's observation, track)."""
+    est = act.estimate(params["estimator"], act_cfg, cur["images"]) * norm["state"]["std"] + norm["state"]["mean"]
+    before = trk.last  # the reading at t-1 (NaN at the first step, whose t-1 is the same reset frame)
+    trk, state = track.update(cfg, trk, est, cur["pose"])
+    obs = history(prev, cur)
+    obs = {k: v for k, v in obs.items() if k != "images" or act_cfg.use_images}
+    return obs | {"state": jnp.stack([jnp.where(jnp.isnan(before), state, before), state])}, trk
+
+
 def inner(act_cfg):
     """The state policy inside a perceive-then-act one: it reads obs["state"], an estimate made outside."""
     return dataclasses.replace(act_cfg, state_from_images=False)
@@ -156,20 +179,23 @@ def init(sys: env.Sys, spec: PolicySpec, key, condition, start=None, bias=None) 
         state = env.set_blocks(sys, state, start[0], start[1])
     bias = jnp.zeros((sys.cfg.n_blocks, 3)) if bias is None else jnp.asarray(bias, jnp.float32)
     first = jnp.full((sys.cfg.n_blocks, env.BLOCK_FEATURES), jnp.nan)
+    trk = None if spec.track is None else track.init(sys.cfg.n_blocks, env.BLOCK_FEATURES, sys.cfg.state_dim)
     return Carry(state=state, ens=executor.init(spec.act_cfg.chunk),
-                 prev=perceive(state.obs, spec.act_cfg, bias), ok=jnp.array(True), bias=bias, first=first)
+                 prev=perceive(state.obs, spec.act_cfg, bias), ok=jnp.array(True), bias=bias, first=first, track=trk)
 
 
 def step(sys: env.Sys, spec: PolicySpec, params, norm, lane: executor.Lane, carry: Carry) -> Carry:
     """One closed-loop control step of one env: observe -> ACT (z = 0) -> action selection -> physics."""
     cur = perceive(carry.state.obs, spec.act_cfg, carry.bias)
-    obs, first = history(carry.prev, cur), carry.first
+    obs, first, trk = history(carry.prev, cur), carry.first, carry.track
     if spec.hold:
         obs, first = hold_still(params, spec.act_cfg, norm, obs, first, spec.hold)
-    chunk = act.infer(params, inner(spec.act_cfg) if spec.hold else spec.act_cfg, norm, obs)  # (k, 26)
+    if spec.track is not None:
+        obs, trk = tracked(params, spec.act_cfg, norm, spec.track, trk, carry.prev, cur)
+    chunk = act.infer(params, inner(spec.act_cfg) if spec.reads_estimate else spec.act_cfg, norm, obs)  # (k, 26)
     ens, a, ok = executor.act(carry.ens, chunk, lane, newest_first=spec.newest_first)
     return Carry(state=env.step(sys, carry.state, a), ens=ens, prev=cur, ok=carry.ok & ok, bias=carry.bias,
-                 first=first)
+                 first=first, track=trk)
 
 
 @dataclasses.dataclass(frozen=True)

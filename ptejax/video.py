@@ -301,7 +301,7 @@ def expert_video(sys: env.Sys, out, condition=0, seed: int = 0, vcfg: VideoConfi
 def policy_video_of(sys: env.Sys, params, act_cfg, norm, condition, f: int, m: float, seed: int, out,
                     vcfg: VideoConfig = VideoConfig(), episode: int = 0, max_steps: int | None = None,
                     log=print, lane: executor.Lane | None = None, label: str | None = None,
-                    hold: float = 0.0) -> Written:
+                    spec: rollout.PolicySpec | None = None) -> Written:
     """One closed-loop policy episode with proleptic variable f: episode `episode` of sweep_f's sweep.
 
     Args:
@@ -313,14 +313,14 @@ def policy_video_of(sys: env.Sys, params, act_cfg, norm, condition, f: int, m: f
       max_steps: cut after this many control steps (default: the env's time limit plus the tail).
       lane, label: any one executor.Lane (adaptive PTE, chunked execution) in place of PTE (f, m),
         and the status bar's name for it.
-      hold: a composed policy's hold (m; rollout.PolicySpec.hold).
+      spec: how the policy reads (a composed policy's hold or track: policy.spec); None: PolicySpec(act_cfg).
     """
     lane = jax.tree.map(lambda x: x[0], executor.lanes([f], [m])) if lane is None else lane
     executor.check(lane, act_cfg.chunk)
     rollout.check_env(sys.cfg, act_cfg)
     cond = condition_index(condition, episode)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), episode)
-    spec = rollout.PolicySpec(act_cfg=act_cfg, hold=hold)
+    spec = rollout.PolicySpec(act_cfg=act_cfg) if spec is None else spec
     carry = _init(sys, spec, key, jnp.int32(cond))
     aux = (params, norm, lane)
     steps = max_steps or sys.cfg.max_steps + math.ceil(vcfg.tail_s * sys.cfg.ctrl_hz)
@@ -330,10 +330,10 @@ def policy_video_of(sys: env.Sys, params, act_cfg, norm, condition, f: int, m: f
 
 def policy_video(policy_path, task: str, condition, f: int, m: float, seed: int, out_path,
                  vcfg: VideoConfig = VideoConfig(), **kw) -> Written:
-    """policy_video_of for the policy saved at `policy_path` (a checkpoint or exported policy), with its own
-    hold unless kw names one."""
+    """policy_video_of for the policy saved at `policy_path` (a checkpoint or exported policy), read as it was
+    measured (policy.spec) unless kw names a spec."""
     params, act_cfg, norm = policy.load(policy_path)
-    kw.setdefault("hold", policy.hold(policy_path))
+    kw.setdefault("spec", policy.spec(policy_path, act_cfg))
     sys = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
     return policy_video_of(sys, params, act_cfg, norm, condition, f, m, seed, out_path, vcfg, **kw)
 

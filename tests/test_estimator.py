@@ -290,6 +290,27 @@ def test_hold_still_reads_the_composed_policy_or_the_first_estimate(composed):
         rollout.PolicySpec(act_cfg=tiny(use_images=False), hold=0.04)
 
 
+def test_tracked_reads_the_first_estimate_then_the_arms(composed):
+    """The track reads both history steps of the first step as the estimator reads its images (denormalised), and
+    a later step with other images as that first reading: blocks no gripper holds stay where first seen."""
+    from ptejax import track
+    d, ds, _, _ = composed
+    params, cfg, norm = policy.load(d / "composed.npz")
+    frames = [rollout.policy_obs({k: jnp.asarray(ds.arrays[k][i]) for k in ("pose", "images")}, cfg) for i in (3, 4)]
+    want = estimator.predict(*estimator.load(d / "est.npz")[:3], ds.arrays["images"][3:4])[0]  # (S,) raw
+    n = (cfg.state_dim - 2) // env.BLOCK_FEATURES
+    trk = track.init(n, env.BLOCK_FEATURES, cfg.state_dim)
+    obs, trk = rollout.tracked(params, cfg, norm, track.TrackConfig(grip_lo=0.98, grip_hi=0.99), trk, frames[0], frames[0])
+    np.testing.assert_allclose(obs["state"], np.stack([want, want]), rtol=1e-4, atol=1e-4)
+    obs2, _ = rollout.tracked(params, cfg, norm, track.TrackConfig(grip_lo=0.98, grip_hi=0.99), trk, frames[0], frames[1])
+    np.testing.assert_allclose(obs2["state"], np.stack([want, want]), rtol=1e-4, atol=1e-4)
+    assert obs2["pose"].shape == (2, 26) and "images" not in obs2  # the inner state policy reads no images
+    chunk = act.infer(params, rollout.inner(cfg), norm, obs)
+    assert chunk.shape == (cfg.chunk, 26) and np.isfinite(np.asarray(chunk)).all()
+    with pytest.raises(ValueError, match="one or the other"):
+        rollout.PolicySpec(act_cfg=cfg, hold=0.05, track=track.TrackConfig())
+
+
 def test_compose_records_its_hold(composed, tmp_path):
     d, _, _, _ = composed
     policy.compose(d / "state.npz", d / "est.npz", tmp_path / "held.npz", hold=0.04)
@@ -297,12 +318,21 @@ def test_compose_records_its_hold(composed, tmp_path):
     assert policy.hold(d / "state.npz") == 0.0
     with pytest.raises(ValueError, match="hold=-1.0: expected a finite distance"):
         policy.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=-1.0)
-    # the rollout spec every script builds from a saved policy carries its hold unless one is given
+    # the rollout spec every script builds from a saved policy reads as the policy was measured unless told
+    from ptejax import track
     _, cfg, _ = policy.load(tmp_path / "held.npz")
     assert policy.spec(tmp_path / "held.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, hold=0.04)
     assert policy.spec(tmp_path / "held.npz", cfg, hold=0.0).hold == 0.0
     with pytest.raises(ValueError, match="hold=nan: expected a finite distance"):
         policy.spec(tmp_path / "held.npz", cfg, hold=float("nan"))
+    tcfg = track.TrackConfig(radius=0.05)
+    policy.compose(d / "state.npz", d / "est.npz", tmp_path / "tracked.npz", tracking=tcfg)
+    assert policy.tracking(tmp_path / "tracked.npz") == tcfg and policy.tracking(tmp_path / "held.npz") is None
+    assert policy.spec(tmp_path / "tracked.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, track=tcfg)
+    assert policy.spec(tmp_path / "tracked.npz", cfg, hold=0.06) == rollout.PolicySpec(act_cfg=cfg, hold=0.06)
+    assert policy.reader(policy.spec(tmp_path / "tracked.npz", cfg))["track"]["radius"] == 0.05
+    with pytest.raises(ValueError, match="one or the other"):
+        policy.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=0.04, tracking=tcfg)
 
 
 @pytest.mark.slow  # one rendered four-block reset compile
