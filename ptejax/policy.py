@@ -147,6 +147,19 @@ def hold(path) -> float:
     return float(meta.get("composed", {}).get("hold", 0.0))
 
 
+def set_reader(path, hold: float = 0.0, tracking: track.TrackConfig | None = None) -> None:
+    """Record another default hold or track in a composed policy's file (atomically; its weights untouched)."""
+    src = resolve(path)
+    flat, meta = checkpoint.read(src)
+    if "composed" not in meta:
+        raise checkpoint.CheckpointError(f"{src}: not a composed policy (policy.compose); it reads no estimate")
+    rollout.PolicySpec(act_cfg=model_config(meta, src), hold=hold, track=tracking)  # one clear line for a misfit
+    meta = {k: v for k, v in meta.items() if k not in checkpoint.OWN_KEYS}
+    meta["composed"] = {**meta["composed"], "hold": float(hold),
+                        "track": None if tracking is None else dataclasses.asdict(tracking)}
+    checkpoint.save(src, unflatten_paths(flat), meta)
+
+
 def tracking(path) -> track.TrackConfig | None:
     """The track a composed policy is rolled out with by default (compose's; None for every other policy)."""
     _, meta = checkpoint.read(resolve(path))

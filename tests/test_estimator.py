@@ -333,17 +333,26 @@ def test_compose_records_its_hold(composed, tmp_path):
     assert policy.reader(policy.spec(tmp_path / "tracked.npz", cfg))["track"]["radius"] == 0.05
     with pytest.raises(ValueError, match="one or the other"):
         policy.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=0.04, tracking=tcfg)
+    before = checkpoint.read(tmp_path / "held.npz")[0]
+    policy.set_reader(tmp_path / "held.npz", tracking=tcfg)  # the reader changes, the weights do not
+    assert policy.spec(tmp_path / "held.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, track=tcfg)
+    after = checkpoint.read(tmp_path / "held.npz")[0]
+    assert after.keys() == before.keys() and all(np.array_equal(after[k], before[k]) for k in before)
+    with pytest.raises(checkpoint.CheckpointError, match="not a composed policy"):
+        policy.set_reader(d / "state.npz", hold=0.05)
 
 
 @pytest.mark.slow  # one rendered four-block reset compile
 def test_shipped_four_block_camera_policy_reads_the_blocks_and_heads_for_the_first():
-    """assets/policy_four_camera: the four-block state policy reading the estimator, with its hold; at fresh
+    """assets/policy_four_camera: the four-block state policy reading the estimator, with its track; at fresh
     resets (rendered here, on the CPU) it reads the blocks to a few millimetres, and the chunk it
     predicts from that reading ends with a hand over block 0, as the state policy's does from the true state."""
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]
     params, cfg, norm = policy.load(root / "assets" / "policy_four_camera")
-    assert cfg.state_from_images and cfg.state_dim == 26 and policy.hold(root / "assets" / "policy_four_camera") == 0.06
+    from ptejax import track
+    assert cfg.state_from_images and cfg.state_dim == 26 and policy.hold(root / "assets" / "policy_four_camera") == 0.0
+    assert policy.tracking(root / "assets" / "policy_four_camera") == track.TrackConfig()
     sys_ = env.make(env.EnvConfig(task="four", image_hw=cfg.image_hw))
     nan = jnp.full((4, env.BLOCK_FEATURES), jnp.nan)
 
