@@ -354,12 +354,12 @@ def test_shipped_four_block_camera_policy_reads_the_blocks_and_heads_for_the_fir
     assert cfg.state_from_images and cfg.state_dim == 26 and policy.hold(root / "assets" / "policy_four_camera") == 0.0
     assert policy.tracking(root / "assets" / "policy_four_camera") == track.TrackConfig()
     sys_ = env.make(env.EnvConfig(task="four", image_hw=cfg.image_hw))
-    nan = jnp.full((4, env.BLOCK_FEATURES), jnp.nan)
+    spec = policy.spec(root / "assets" / "policy_four_camera", cfg)
 
     def start(key, cond):
         o = env.reset(sys_, key, cond).obs
-        obs = rollout.history(*[rollout.policy_obs(o, cfg)] * 2)
-        seen, _ = rollout.hold_still(params, cfg, norm, obs, nan, 0.06)
+        p = rollout.policy_obs(o, cfg)
+        seen, _ = rollout.tracked(params, cfg, norm, spec.track, track.init(4, env.BLOCK_FEATURES, cfg.state_dim), p, p)
         chunk = act.infer(params, rollout.inner(cfg), norm, seen)  # (k, 26)
         blocks = lambda s: s[:24].reshape(4, env.BLOCK_FEATURES)[:, :3]
         return blocks(seen["state"][1]), blocks(o["state"]), chunk[-1]
