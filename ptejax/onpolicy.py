@@ -71,7 +71,8 @@ def collect(out, policy_path, episodes: int, seed: int, batch: int = 128, image_
     ecfg = env.EnvConfig(task=tasks[cfg.state_dim], image_hw=tuple(shown["image_hw"]), image_supersample=shown["image_supersample"],
                          max_seconds=seconds)
     sys = env.make(ecfg)
-    settings = {"kind": "closed_loop", "policy": str(policy_path), "episodes": episodes, "seed": seed,
+    spec = policy.spec(policy_path, cfg)  # a composed policy as it is measured: its own hold or track
+    settings = {"kind": "closed_loop", "policy": str(policy_path), "reader": policy.reader(spec), "episodes": episodes, "seed": seed,
                 "batch": batch, "f": f, "tail": tail, "every": every, "seconds": seconds, **shown}
     writer = data.DatasetWriter(out, {"collector": settings, "env": repr(ecfg), "ctrl_hz": ecfg.ctrl_hz,
                                       "state_dim": ecfg.state_dim, "image_hw": ecfg.image_hw,
@@ -81,7 +82,7 @@ def collect(out, policy_path, episodes: int, seed: int, batch: int = 128, image_
     for start in tqdm(range(0, episodes, batch), desc="on-policy", unit="batch", disable=not progress):
         ids = np.arange(start, min(start + batch, episodes))
         keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.asarray(ids))
-        out_ = rollout.policy_episodes(sys, rollout.PolicySpec(act_cfg=cfg), params, norm, keys, ids % 4,
+        out_ = rollout.policy_episodes(sys, spec, params, norm, keys, ids % 4,
                                        executor.lanes(np.full(len(ids), f), 0.05), ecfg.max_steps, hook=Frames())
         eps, lengths = cut(out_["trace"], tail, every)
         writer.add({k: eps[k] for k in ("pose", "state", "action", "images")}, lengths, ids)
