@@ -65,13 +65,15 @@ def parse():
                         "(ptejax/track.py; default: the policy's own, policy.tracking; --hold M turns it off)")
     p.add_argument("--track-radius", type=float, default=None, metavar="R",
                    help="with --track: a closing gripper takes a block within R metres (default: track.TrackConfig's)")
+    p.add_argument("--track-reread", type=float, default=None, metavar="M",
+                   help="with --track: read a block whose grasp shut on nothing again once every TCP is M metres away")
     p.add_argument("--video-f", type=int, nargs="*", default=None,
                    help="one video per f (default: the first two f; no values: no videos)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
     p.add_argument("--out", default="runs/four_block")
     args = p.parse_args()
-    if args.track_radius is not None and not args.track:
-        p.error(f"--track-radius {args.track_radius}: only with --track")
+    if (args.track_radius is not None or args.track_reread is not None) and not args.track:
+        p.error(f"--track-radius {args.track_radius} / --track-reread {args.track_reread}: only with --track")
     if args.policy is None and args.tables_from is None:
         p.error("--policy is required (or --tables-from DIR to re-tabulate a saved run)")
     return args
@@ -104,8 +106,9 @@ def main():
     batch = device_batch(args.batch, len(fs) * episodes)
     mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
     loaded = policy.load(args.policy)
-    radius = {} if args.track_radius is None else {"radius": args.track_radius}
-    spec = policy.spec(args.policy, loaded[1], args.hold, track.TrackConfig(**radius) if args.track else "own")
+    given = {"radius": args.track_radius, "reread": args.track_reread}
+    tcfg = track.TrackConfig(**{k: v for k, v in given.items() if v is not None}) if args.track else "own"
+    spec = policy.spec(args.policy, loaded[1], args.hold, tcfg)
     args.hold, args.track = spec.hold, policy.reader(spec)["track"]  # recorded in the config as used
     out, wall, sys_ = fb.run_policy(loaded, fs, episodes, args.m, args.seed, batch, mcfg, args.seconds,
                                    args.block_order, spec.hold, spec.track)

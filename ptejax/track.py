@@ -30,6 +30,9 @@ class TrackConfig:
     grip_lo: float = 0.3  # closure (0 open, 1 shut) above which the fingers are closed on something
     grip_hi: float = 0.85  # ... and below which something is between them (a block stops them near 0.55)
     radius: float = 0.04  # m, TCP to a block's anchor for a closing gripper to take that block
+    # > 0 (m): a block whose grasp shut on nothing (it slipped or was pushed) is read again from the estimator at
+    # the first step every TCP is this far from it (the estimate errs least with the arms away); 0: never
+    reread: float = 0.0
 
     def __post_init__(self):
         """One clear line for a config that cannot track."""
@@ -38,6 +41,8 @@ class TrackConfig:
                              "expected 0 <= grip_lo < grip_hi <= 1")
         if not (np.isfinite(self.radius) and self.radius > 0):
             raise ValueError(f"TrackConfig radius={self.radius}: expected a finite distance > 0 (m)")
+        if not (np.isfinite(self.reread) and self.reread >= 0):
+            raise ValueError(f"TrackConfig reread={self.reread}: expected a finite distance >= 0 (m)")
 
 
 @jax.tree_util.register_dataclass
@@ -51,6 +56,7 @@ class Track:
     offset: jax.Array  # (N, 3) block centre minus its holder's TCP at the grasp
     yaw0: jax.Array  # (N,) its holder's TCP yaw at the grasp
     last: jax.Array  # (S,) the previous step's reading
+    lost: jax.Array  # (N,) bool: its last grasp shut on nothing (TrackConfig.reread)
 
 
 def init(n_blocks: int, n_features: int, state_dim: int) -> Track:
@@ -58,7 +64,7 @@ def init(n_blocks: int, n_features: int, state_dim: int) -> Track:
     nan = lambda *s: jnp.full(s, jnp.nan)
     return Track(anchor=nan(n_blocks, n_features), flags=nan(state_dim - n_blocks * n_features),
                  holder=jnp.full((n_blocks,), -1, jnp.int32), offset=jnp.zeros((n_blocks, 3)),
-                 yaw0=jnp.zeros((n_blocks,)), last=nan(state_dim))
+                 yaw0=jnp.zeros((n_blocks,)), last=nan(state_dim), lost=jnp.zeros((n_blocks,), bool))
 
 
 def turn(features: jax.Array, dyaw: jax.Array) -> jax.Array:
@@ -94,6 +100,14 @@ def update(cfg: TrackConfig, track: Track, estimate: jax.Array, pose: jax.Array)
     down = read(track, tcp, yaw).at[:, 2].set(anchor[:, 2])
     anchor = jnp.where(released[:, None], down, anchor)
     holder = jnp.where(released, -1, track.holder)
+    lost = track.lost | (released & (grip[h] >= cfg.grip_hi))
+
+    # re-reads: a lost block, every TCP far from where it is read and from where the estimator reads it
+    seen = jnp.asarray(estimate[:n * f]).reshape(n, f)
+    far = lambda p: jnp.linalg.norm(p[:, None, :3] - tcp[None], axis=-1).min(axis=1) > cfg.reread  # (N,)
+    again = lost & (holder < 0) & far(anchor) & far(seen) & (cfg.reread > 0)
+    anchor = jnp.where(again[:, None], seen.at[:, 5].set(anchor[:, 5]), anchor)  # its colour as first read
+    lost = lost & ~again
 
     # grasps: a gripper closing on something takes the nearest resting block within radius, if it holds none
     busy = jnp.any((holder[:, None] == jnp.arange(2)[None]), axis=0)  # (2,)
@@ -108,6 +122,6 @@ def update(cfg: TrackConfig, track: Track, estimate: jax.Array, pose: jax.Array)
     offset = jnp.where(grabbed[:, None], anchor[:, :3] - tcp[by], track.offset)
     yaw0 = jnp.where(grabbed, yaw[by], track.yaw0)
 
-    track = Track(anchor=anchor, flags=flags, holder=holder, offset=offset, yaw0=yaw0, last=track.last)
+    track = Track(anchor=anchor, flags=flags, holder=holder, offset=offset, yaw0=yaw0, last=track.last, lost=lost)
     state = jnp.concatenate([read(track, tcp, yaw).reshape(-1), flags])  # (S,)
     return dataclasses.replace(track, last=state), state

@@ -82,3 +82,21 @@ def test_track_config_refuses_what_cannot_track():
         track.TrackConfig(grip_lo=0.9, grip_hi=0.5)
     with pytest.raises(ValueError, match="radius=nan: expected a finite distance > 0"):
         track.TrackConfig(radius=float("nan"))
+
+
+def test_a_lost_block_is_read_again_once_the_arms_are_clear():
+    """With reread > 0, a block whose grasp shut on nothing is read from the estimator again, but only at a step
+    every TCP is farther than reread from it; with reread = 0 (the default) it stays where it was set down."""
+    moved = reading([[0.25, 0.05, REST]] + START[1:])  # the estimator now sees block 0 pushed
+    poses = [pose([0.0, 0.0, 0.3], 0.0), pose([0.0, 0.0, 0.006], 0.5), pose([0.0, 0.0, 0.006], 1.0),
+             pose([0.1, 0.0, 0.1], 1.0), pose([0.6, 0.4, 0.3], 0.0)]
+    cfg = track.TrackConfig(reread=0.15)
+    t, out = track.init(4, 6, 26), []
+    for i, p in enumerate(poses):
+        t, s = track.update(cfg, t, reading(START) if i == 0 else moved, p)
+        out.append(blocks_of(s)[0, :3])
+    np.testing.assert_allclose(out[3], START[0], atol=1e-6)  # lost, but the arm is 0.1 m away: not yet
+    np.testing.assert_allclose(out[4], [0.25, 0.05, REST], atol=1e-6)  # the arm clear: read again
+    assert not bool(np.asarray(t.lost).any())
+    _, plain = run(poses, later=moved)
+    np.testing.assert_allclose(blocks_of(plain[-1])[0, :3], START[0], atol=1e-6)
