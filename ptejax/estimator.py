@@ -177,6 +177,12 @@ def predict(params, cfg: act.ACTConfig, norm: dict, images: np.ndarray, batch: i
     return out * np.asarray(norm["std"]) + np.asarray(norm["mean"])
 
 
+def yaw_error_deg(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """|yaw error| (deg, in [0, 90]) of blocks (..., BLOCK_FEATURES), read mod 180 deg from (cos 2yaw, sin 2yaw)."""
+    yaw = lambda b: np.arctan2(b[..., 4], b[..., 3]) / 2
+    return np.degrees(np.abs((yaw(pred) - yaw(true) + np.pi / 2) % np.pi - np.pi / 2))
+
+
 def errors(pred: np.ndarray, state: np.ndarray, starts: np.ndarray, lengths: np.ndarray, n_blocks: int,
            keep: np.ndarray | None = None) -> dict:
     """How far estimates (N, S) are from the truth over episodes' frames: block position (mm; all, the first
@@ -188,8 +194,7 @@ def errors(pred: np.ndarray, state: np.ndarray, starts: np.ndarray, lengths: np.
     err = np.linalg.norm(p[..., :3] - t[..., :3], axis=-1) * 1000.0  # (N, n_blocks) mm
     start = np.repeat(t[starts, 0, :3], lengths, axis=0)  # (N, 3) the first block where its episode began
     still = np.linalg.norm(t[:, 0, :3] - start, axis=1) < 0.002
-    yaw = lambda b: np.arctan2(b[..., 4], b[..., 3]) / 2  # the block's yaw mod 180 deg (cos 2yaw, sin 2yaw)
-    dyaw = np.abs((yaw(p) - yaw(t) + np.pi / 2) % np.pi - np.pi / 2)  # (N, n_blocks)
+    dyaw = np.radians(yaw_error_deg(p, t))  # (N, n_blocks)
 
     def stats(e):
         return {"frames": int(e.shape[0]), **({"mean": float(e.mean()), "median": float(np.median(e)),
