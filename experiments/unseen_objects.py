@@ -2,12 +2,18 @@
 
     python experiments/unseen_objects.py --policy runs/act_four_img/ckpt        # 50 episodes per object, f = 0
     python experiments/unseen_objects.py --policy P --objects purple_2stud blue_2stud --episodes 100 --f 0 10
+    python experiments/unseen_objects.py --policy assets/policy_four_camera --task four --seconds 60 --full
 
 The paper (Sec. 4.5): blue 4-stud and purple 2-stud blocks went to the blue box, green 3-stud and
 yellow-green odd-shaped blocks to the yellow box. Here each episode holds ONE object on the table,
 at a random four-block slot with a random yaw, in one of the four conditions in turn; the policy
 (trained on yellow and blue 2-stud blocks) runs closed loop and the box the object first settles
 in (env metrics, frozen at done) is counted, with the failure class (ptejax.metrics) otherwise.
+--task four puts the object among three bricks instead, for a four-block policy (objects.among_bricks): the
+bricks two yellow and a blue in half the episodes, a yellow and two blue in the other half, so a policy that
+sorts by filling two of each colour sends the object to the box they leave (`leftover`, p_leftover), one that
+reads its colour sends it by its colour whatever the bricks (p_colour); bricks_wrong counts episodes with a
+brick in the other colour's box.
 Only an image policy without the privileged state can be asked this: obs["state"] holds an is_blue
 flag, not the colour, so a state policy is refused. Objects of the same shape share one compiled
 program. Writes results.json, table.csv, episodes.csv, unseen_objects.png and --videos videos.
@@ -21,7 +27,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax import cli, env, executor, io, metrics, objects, policy, rollout, rollout_metrics, scene, sweep
+from ptejax import cli, env, executor, io, metrics, objects, policy, rollout, rollout_metrics, scene, sweep, tasks
 
 def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
     """All episodes of one object, in fixed-size batches: host dict of per-episode arrays."""
@@ -32,19 +38,28 @@ def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
     lanes = np.arange(len(args.f) * args.episodes_run)
     f_lane, ep = np.repeat(args.f, args.episodes_run), lanes % args.episodes_run
     keys = sweep.episode_keys(args.seed, ep)
-    pos, yaw = objects.layouts(jax.random.PRNGKey(args.seed + 1), args.episodes_run, shape.half[2], args.layout)
+    layout = starts_of(args, args.episodes_run, shape.half[2])
     outs = []
     for s in range(0, len(lanes), args.batch_run):
         idx = np.minimum(np.arange(s, s + args.batch_run), len(lanes) - 1)
         e = ep[idx]
         outs.append(jax.device_get(rollout_metrics.policy_episodes(
             sys_, spec, params, norm, np.asarray(keys)[idx], e % 4, executor.lanes(f_lane[idx], args.m),
-            sys_.cfg.max_steps, mcfg, starts=(np.asarray(pos)[e], np.asarray(yaw)[e]))))
+            sys_.cfg.max_steps, mcfg, starts=tuple(np.asarray(a)[e] for a in layout))))
     out = {k: np.concatenate([o[k] for o in outs])[:len(lanes)] for k in outs[0]}
-    x0 = np.asarray(pos)[ep, 0, 0]
+    x0 = np.asarray(layout[0])[ep, 0, 0]
+    boxes = np.stack([objects.box_colour(out["box"][:, j], out["swapped"]) for j in range(out["box"].shape[1])], 1)
+    colours = np.where(out["block_color"] == tasks.BLUE, "blue", "yellow")  # (B, N) the design's, block 0's: the leftover
     return out | {"episode": ep, "f": f_lane, "object": np.full(len(lanes), name),  # f: out's is [arm, grip]
-                  "box_colour": objects.box_colour(out["box"][:, 0], out["swapped"]), "x0": x0,
-                  "near_box": objects.near_box(out["box"][:, 0], x0)}
+                  "box_colour": boxes[:, 0], "x0": x0, "near_box": objects.near_box(out["box"][:, 0], x0),
+                  "leftover": colours[:, 0] if args.task == "four" else np.full(len(lanes), "none"),
+                  "bricks_wrong": ((boxes[:, 1:] != "none") & (boxes[:, 1:] != colours[:, 1:])).sum(1)}
+
+
+def starts_of(args, n: int, half_z: float) -> tuple:
+    """The episodes' block starts: the object alone (--layout), or among three bricks (--task four)."""
+    key = jax.random.PRNGKey(args.seed + 1)
+    return objects.among_bricks(key, n, half_z) if args.task == "four" else objects.layouts(key, n, half_z, args.layout)
 
 
 def table(results: dict, fs: list[int]) -> list[dict]:
@@ -58,23 +73,28 @@ def table(results: dict, fs: list[int]) -> list[dict]:
             counts = {b: int((out["box_colour"][sel] == b).sum()) for b in objects.BOXES}
             fails = metrics.counts(out["class"][sel & (out["box_colour"] == "none")])
             boxed, near = counts["yellow"] + counts["blue"], int(out["near_box"][sel].sum())
+            left = int((sel & (out["box_colour"] == out["leftover"])).sum())
             rows.append({"object": name, "colour": objects.OBJECTS[name][1], "studs": objects.OBJECTS[name][0].studs, "f": f,
                          "episodes": int(sel.sum()), **{f"{b}_box": c for b, c in counts.items()},
                          "paper_box": objects.OBJECTS[name][2],
                          "p_colour": io.binomial_p(counts["yellow"], boxed) if boxed else None,
                          "near_box": near, "p_side": io.binomial_p(near, boxed) if boxed else None,
+                         "leftover_box": left, "p_leftover": io.binomial_p(left, boxed) if boxed else None,
+                         "bricks_wrong": int((out["bricks_wrong"][sel] > 0).sum()),
                          **{f"none_{k}": v for k, v in fails.items() if k != "success"}})
     return rows
 
 
-def print_table(rows: list[dict]) -> None:
-    """One line per (object, f)."""
+def print_table(rows: list[dict], task: str = "single") -> None:
+    """One line per (object, f); among bricks (task four) also the box the bricks left and bricks mis-sorted."""
+    four = task == "four"
     print(f"{'object':>20} {'f':>3} | {'yellow box':>10} {'blue box':>9} {'neither':>8} {'p colour':>8} | "
-          f"{'own side':>8} {'p side':>7} | paper")
+          f"{'own side':>8} {'p side':>7} | " + (f"{'leftover':>8} {'p left':>7} {'bricks wrong':>12} | " if four else "") + "paper")
     for r in rows:
         print(f"{r['object']:>20} {r['f']:>3} | {r['yellow_box']:>10} {r['blue_box']:>9} {r['none_box']:>8} "
               f"{sweep.fmt(r['p_colour'], '.3g'):>8} | {r['near_box']:>8} {sweep.fmt(r['p_side'], '.3g'):>7} | "
-              f"{r['paper_box']} box")
+              + (f"{r['leftover_box']:>8} {sweep.fmt(r['p_leftover'], '.3g'):>7} {r['bricks_wrong']:>12} | " if four else "")
+              + f"{r['paper_box']} box")
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -104,9 +124,9 @@ def object_video(name: str, loaded, cfg: env.EnvConfig, args, out: Path) -> None
     shape, color, _ = objects.OBJECTS[name]
     sys_ = objects.object_sys(cfg, shape, color)
     key = sweep.episode_keys(args.seed, [0])[0]
-    pos, yaw = objects.layouts(jax.random.PRNGKey(args.seed + 1), 1, shape.half[2], args.layout)
+    start = tuple(a[0] for a in starts_of(args, 1, shape.half[2]))
     spec = policy.spec(args.policy, act_cfg)
-    carry = jax.jit(lambda k, p, y: rollout.init(sys_, spec, k, 0, (p, y)))(key, pos[0], yaw[0])
+    carry = jax.jit(lambda k, s: rollout.init(sys_, spec, k, 0, s))(key, start)
     aux = (params, norm, jax.tree.map(lambda x: x[0], executor.lanes([args.f[0]], args.m)))
     label = f"{name} | basic | PTE f={args.f[0]}"
     video.write(out, sys_, video.PolicyStep(spec), aux, carry, carry.state, label, sys_.cfg.max_steps,
@@ -123,8 +143,10 @@ def parse():
     p.add_argument("--m", type=float, default=0.05)
     p.add_argument("--seconds", type=float, default=30.0, help="episode length (s)")
     p.add_argument("--batch", type=int, default=256, help="lanes per jitted batch (a multiple of the device count)")
+    p.add_argument("--task", default="single", choices=("single", "four"),
+                   help="the scene: the object alone (a single-block policy), or among three bricks (a four-block policy)")
     p.add_argument("--layout", default="four", choices=objects.LAYOUTS,
-                   help="where objects start: four-block slots (the paper's scene) or a single block's region")
+                   help="with --task single, where the object starts: four-block slots (the paper's scene) or a single block's region")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--videos", type=int, default=len(objects.OBJECTS), help="videos of the first N objects (0: none)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
@@ -160,7 +182,7 @@ def write(outdir: Path, args, results: dict, rows: list[dict], walls: dict) -> N
     io.write_csv(outdir / "table.csv", rows)
     eps = [{"object": str(o["object"][i]), "f": int(o["f"][i]), "episode": int(o["episode"][i]),
             "condition": int(o["condition"][i]), "box": str(o["box_colour"][i]), "x0": float(o["x0"][i]),
-            "near_box": bool(o["near_box"][i]),
+            "near_box": bool(o["near_box"][i]), "leftover": str(o["leftover"][i]), "bricks_wrong": int(o["bricks_wrong"][i]),
             "class": metrics.CLASSES[int(o["class"][i])], "stalled": bool(o["stalled"][i]),
             "grasp_drop": bool(o["grasp_drop"][i]), "off_table": bool(o["off_table"][i]),
             "ejected": bool(o["ejected"][i]), "blowup": bool(o["blowup"][i])}
@@ -174,7 +196,10 @@ def main():
     loaded = policy.load(args.policy)
     check_policy(args.policy, loaded[1])
     sizes(args)
-    cfg = env.EnvConfig(task="single", **loaded[1].env_images, max_seconds=args.seconds)
+    cfg = env.EnvConfig(task=args.task, **loaded[1].env_images, max_seconds=args.seconds)
+    if loaded[1].state_from_images and loaded[1].state_dim != cfg.state_dim:
+        raise SystemExit(f"--task {args.task}: {args.policy} reads the state of {(loaded[1].state_dim - 2) // env.BLOCK_FEATURES} "
+                         f"block(s), the {args.task} scene has {cfg.n_blocks}")
     results, walls, outdir = {}, {}, Path(args.out)
     for name in args.objects:
         t0 = time.time()
@@ -183,7 +208,7 @@ def main():
         print(f"{name}: {len(args.f) * args.episodes_run} episodes in {walls[name]:.0f} s incl. compile", flush=True)
         rows = table(results, args.f)
         write(outdir, args, results, rows, walls)  # after each object: a cut-short run keeps what it did
-    print_table(rows)
+    print_table(rows, args.task)
     for name in args.objects[:args.videos]:
         object_video(name, loaded, cfg, args, outdir / f"{name}.mp4")
     print(f"wrote {outdir}/results.json, table.csv, episodes.csv, unseen_objects.png"

@@ -2,7 +2,8 @@
 
 The paper (Sec. 4.5) put blue 4-stud and purple 2-stud blocks in front of its four-block policy, and
 green 3-stud and yellow-green odd-shaped ones; `OBJECTS` names each with the box the paper's policy
-chose. Each scene holds ONE object at a random four-block slot with a random yaw (`layouts`).
+chose. A single-block scene holds ONE object at a random four-block slot with a random yaw (`layouts`); a
+four-block scene holds the object among three bricks of known colours (`among_bricks`).
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from ptejax import env, render, scene, starts
+from ptejax import env, render, scene, starts, tasks
 
 # name: (shape, colour, the box the paper's policy chose); the last two are seen controls
 OBJECTS = {
@@ -28,30 +29,31 @@ OBJECTS = {
 BOXES = ("yellow", "blue", "none")
 
 
-def object_model(shape: scene.BlockShape) -> mujoco.MjModel:
-    """The scene with one block of `shape`, plus a hidden 'colour sink' geom below the floor."""
-    spec = mujoco.MjSpec.from_file(str(scene.SCENE_XML))
-    scene._add_block(spec, 0, shape)
-    scene._add_pairs(spec, 1)
+def object_model(shape: scene.BlockShape, n_blocks: int = 1, max_geom_pairs: int | None = None,
+                 max_contact_points: int | None = None) -> mujoco.MjModel:
+    """The scene with block 0 of `shape` (any others 2-stud bricks), plus a hidden 'colour sink' geom below the floor."""
+    spec = scene.scene_spec(n_blocks, (shape,) + (scene.TWO_STUD,) * (n_blocks - 1), max_geom_pairs, max_contact_points)
     spec.worldbody.add_geom(name="colour_sink", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.001, 0, 0],
                             pos=[0, 0, -2.0], contype=0, conaffinity=0, material="mat_default")
     return spec.compile()
 
 
 def object_sys(cfg: env.EnvConfig, shape: scene.BlockShape, color: str) -> env.Sys:
-    """The env with one object of any shape and colour.
+    """The env of cfg.task with block 0 an object of any shape and colour (on four blocks, among three bricks).
 
-    env.geom_rgba paints the geoms in idx.block_parts yellow or blue (by block_color); here they
+    env.geom_rgba paints the geoms in idx.block_parts yellow or blue (by block_color); block 0's
     name the hidden sink instead, so the object keeps `color` from Sys.rgba in the policy's images
     and in videos alike. Poses, contacts and metrics use the object itself (idx.block_geom).
     """
-    model = object_model(shape)
+    base = env.make(cfg)  # the same arms and qpos layout: its rest pose serves
+    model = object_model(shape, cfg.n_blocks, cfg.geom_pairs, cfg.contact_points)
+    model.opt.iterations, model.opt.ls_iterations = int(base.model.opt.iterations), int(base.model.opt.ls_iterations)
     idx = scene.index(model)
     rgba = render.default_rgba(model)
     rgba[list(idx.block_parts[0])] = scene.COLORS[color]
-    idx = dataclasses.replace(idx, block_parts=((model.geom("colour_sink").id,),))
-    base = env.make(cfg)  # the same arms and qpos layout: its rest pose serves
-    return dataclasses.replace(base, model=mjx.put_model(model), rgba=jnp.asarray(rgba), idx=idx)
+    idx = dataclasses.replace(idx, block_parts=((model.geom("colour_sink").id,),) + idx.block_parts[1:])
+    return dataclasses.replace(base, model=mjx.put_model(model, device=jax.local_devices()[0]), rgba=jnp.asarray(rgba),
+                               idx=idx)
 
 
 LAYOUTS = ("four", "single")
@@ -72,6 +74,29 @@ def layouts(key: jax.Array, n: int, half_z: float, layout: str = "four") -> tupl
         xy = (lo + u * (hi - lo)) * jnp.stack([side, jnp.ones(n)], -1)  # (n, 2)
     pos = jnp.concatenate([xy, jnp.full((n, 1), half_z + 1e-4)], -1)[:, None]  # (n, 1, 3)
     return pos, jax.random.uniform(kr, (n, 1), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+
+
+def among_bricks(key: jax.Array, n: int, half_z: float) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """n four-block starts for block 0, an object, among three bricks: (pos (n, 4, 3), yaw (n, 4), colour (n, 4)).
+
+    Four of the eight slots (jittered), the object in a random one of them. A four-block policy that sorts
+    two yellow and two blue blocks may sort by filling those counts, whatever the object looks like, so
+    the bricks are balanced: episode e's are two yellow and a blue when (e // 4) is even (its conditions
+    cycle e % 4), else a yellow and two blue. Block 0's colour is the one the bricks leave, so the env's
+    success means sorted as the counts ask (`leftover`)."""
+    ks, kj, kr = jax.random.split(key, 3)
+    slots = jax.vmap(lambda k: jax.random.permutation(k, len(starts.FOUR_SLOTS))[:4])(jax.random.split(ks, n))
+    xy = jax.vmap(starts.slot_xy)(jax.random.split(kj, n), slots)  # (n, 4, 2)
+    pos = jnp.concatenate([xy, jnp.full((n, 4, 1), half_z + 1e-4)], -1)
+    yaw = jax.random.uniform(kr, (n, 4), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+    return pos, yaw, jnp.asarray(leftover_design(n))
+
+
+def leftover_design(n: int) -> np.ndarray:
+    """(n, 4) int: among_bricks's colours; column 0 is the colour the three bricks (columns 1-3) leave."""
+    two_yellow = (np.arange(n) // 4) % 2 == 0
+    Y, B = tasks.YELLOW, tasks.BLUE
+    return np.where(two_yellow[:, None], np.array([B, Y, Y, B]), np.array([Y, Y, B, B])).astype(np.int32)
 
 
 def near_box(box: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -172,11 +172,11 @@ def history(prev: dict, cur: dict) -> dict:
 
 
 def init(sys: env.Sys, spec: PolicySpec, key, condition, start=None, bias=None) -> Carry:
-    """Reset one env (start = (pos (N, 3), yaw (N,)) overrides the block layout) and an empty ensembler;
-    bias (N, 3): the error of the block positions the policy reads (None: none)."""
+    """Reset one env (start = (pos (N, 3), yaw (N,)[, colour (N,)]) overrides the block layout) and an empty
+    ensembler; bias (N, 3): the error of the block positions the policy reads (None: none)."""
     state = env.reset(sys, key, condition)
     if start is not None:
-        state = env.set_blocks(sys, state, start[0], start[1])
+        state = env.set_blocks(sys, state, *start)
     bias = jnp.zeros((sys.cfg.n_blocks, 3)) if bias is None else jnp.asarray(bias, jnp.float32)
     first = jnp.full((sys.cfg.n_blocks, env.BLOCK_FEATURES), jnp.nan)
     trk = None if spec.track is None else track.init(sys.cfg.n_blocks, env.BLOCK_FEATURES, sys.cfg.state_dim)
@@ -279,7 +279,7 @@ def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditio
     """A flat batch of closed-loop rollouts as ONE program, sharded over all processes' devices.
 
     keys (B, 2), conditions (B,), lanes: a batch of executor.Lane (executor.lanes(fs, ms)); optional
-    starts = (pos (B, N, 3), yaw (B, N)) replace the reset's block layout; optional biases (B, N, 3)
+    starts = (pos (B, N, 3), yaw (B, N)[, colour (B, N)]) replace the reset's block layout; optional biases (B, N, 3)
     are errors of the block positions a state-reading policy sees (perception_bias); B a multiple of the device
     count. The lanes are checked once here (f in [0, k), finite m). Returns NumPy, all B lanes on every process.
     """

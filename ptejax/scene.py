@@ -97,6 +97,12 @@ def build(n_blocks: int, shapes: tuple[BlockShape, ...] | None = None,
     max_contact_points: MJX keeps the n deepest contacts (None: the scene's 64). Exact while no more
     than n touch.
     """
+    return scene_spec(n_blocks, shapes, max_geom_pairs, max_contact_points).compile()
+
+
+def scene_spec(n_blocks: int, shapes: tuple[BlockShape, ...] | None = None,
+               max_geom_pairs: int | None = None, max_contact_points: int | None = None) -> mujoco.MjSpec:
+    """build's scene before compiling: a spec to add to (ptejax/objects.py adds a hidden geom)."""
     if not 1 <= n_blocks <= 8:
         raise ValueError(f"n_blocks={n_blocks}: allowed 1..8")
     shapes = shapes or (TWO_STUD,) * n_blocks
@@ -110,7 +116,7 @@ def build(n_blocks: int, shapes: tuple[BlockShape, ...] | None = None,
         spec.add_numeric(name="max_geom_pairs", data=[max_geom_pairs])
     if max_contact_points is not None:
         spec.numeric("max_contact_points").data = [max_contact_points]
-    return spec.compile()
+    return spec
 
 
 @dataclasses.dataclass(frozen=True)

@@ -74,3 +74,32 @@ def test_released_unseen_object_lands_in_the_box_below():
         box, swapped, dropped = drop(jax.random.PRNGKey(condition), condition)
         assert not bool(dropped[0]) and int(box[0]) == 1
         assert unseen.box_colour(np.asarray(box), np.asarray(swapped)).tolist() == [want]
+
+
+def test_among_bricks_balances_the_bricks_and_leaves_block_0_the_missing_colour():
+    """Four distinct jittered slots, the object's a random one; bricks 2 yellow + 1 blue, then 1 + 2, by fours."""
+    pos, yaw, colour = (np.asarray(a) for a in unseen.among_bricks(jax.random.PRNGKey(3), 64, 0.0125))
+    assert pos.shape == (64, 4, 3) and yaw.shape == (64, 4) and colour.shape == (64, 4)
+    sep = np.linalg.norm(pos[:, :, None, :2] - pos[:, None, :, :2], axis=-1) + np.eye(4)
+    assert sep.min() > 0.1  # slots 0.135 m apart at least, jittered by 0.015 m each
+    assert 0.3 < np.mean(pos[:, 0, 0] > 0) < 0.7  # the object's side says nothing
+    blue = colour == tasks.BLUE
+    assert np.all(blue.sum(1) == 2)  # with block 0's colour, two of each: the counts a four-block policy sorts
+    bricks_blue = blue[:, 1:].sum(1)
+    assert bricks_blue[:4].tolist() == [1] * 4 and bricks_blue[4:8].tolist() == [2] * 4 and np.mean(bricks_blue == 1) == 0.5
+
+
+def test_four_block_object_scene_paints_the_bricks_not_the_object():
+    shape, colour, _ = unseen.OBJECTS["blue_4stud"]
+    cfg = env.EnvConfig(task="four")
+    sys_, base = unseen.object_sys(cfg, shape, colour), env.make(cfg)
+    model = unseen.object_model(shape, 4)
+    assert len(sys_.idx.block_geom) == 4
+    for i in (1, 2, 3):  # each brick's box and two studs, painted by the env
+        body = model.geom_bodyid[sys_.idx.block_geom[i]]
+        assert sorted(sys_.idx.block_parts[i]) == [g for g in range(model.ngeom) if model.geom_bodyid[g] == body]
+        assert len(sys_.idx.block_parts[i]) == 3
+    assert sys_.idx.block_parts[0] == (model.geom("colour_sink").id,)
+    np.testing.assert_allclose(model.geom_size[sys_.idx.block_geom[0]], shape.half, atol=1e-9)
+    np.testing.assert_allclose(model.geom_size[sys_.idx.block_geom[1]], scene.TWO_STUD.half, atol=1e-9)
+    assert sys_.model.opt.iterations == base.model.opt.iterations
