@@ -65,7 +65,8 @@ def starts_of(args, n: int, half_z: float) -> tuple:
 def table(results: dict, fs: list[int]) -> list[dict]:
     """Counts of the box each object went to, per f, beside the paper's choice; two exact binomial tests
     over the episodes that reached a box: the colour of the box (p_colour, against 1/2) and whether it
-    was the box on the object's own side of the table (p_side: a policy that sorts by where, not what)."""
+    was the box on the object's own side of the table (p_side: a policy that sorts by where, not what); among
+    bricks, a third, whether it was the box the bricks left (p_leftover), and the episodes boxed in each design."""
     rows = []
     for name, out in results.items():
         for f in fs:
@@ -80,6 +81,8 @@ def table(results: dict, fs: list[int]) -> list[dict]:
                          "p_colour": io.binomial_p(counts["yellow"], boxed) if boxed else None,
                          "near_box": near, "p_side": io.binomial_p(near, boxed) if boxed else None,
                          "leftover_box": left, "p_leftover": io.binomial_p(left, boxed) if boxed else None,
+                         **{f"boxed_leftover_{c}": int((sel & (out["leftover"] == c) & (out["box_colour"] != "none")).sum())
+                            for c in ("yellow", "blue")},
                          "bricks_wrong": int((out["bricks_wrong"][sel] > 0).sum()),
                          **{f"none_{k}": v for k, v in fails.items() if k != "success"}})
     return rows
@@ -89,11 +92,12 @@ def print_table(rows: list[dict], task: str = "single") -> None:
     """One line per (object, f); among bricks (task four) also the box the bricks left and bricks mis-sorted."""
     four = task == "four"
     print(f"{'object':>20} {'f':>3} | {'yellow box':>10} {'blue box':>9} {'neither':>8} {'p colour':>8} | "
-          f"{'own side':>8} {'p side':>7} | " + (f"{'leftover':>8} {'p left':>7} {'bricks wrong':>12} | " if four else "") + "paper")
+          f"{'own side':>8} {'p side':>7} | " + (f"{'leftover':>8} {'p left':>7} {'boxed (left Y/B)':>16} {'bricks wrong':>12} | " if four else "") + "paper")
     for r in rows:
         print(f"{r['object']:>20} {r['f']:>3} | {r['yellow_box']:>10} {r['blue_box']:>9} {r['none_box']:>8} "
               f"{sweep.fmt(r['p_colour'], '.3g'):>8} | {r['near_box']:>8} {sweep.fmt(r['p_side'], '.3g'):>7} | "
-              + (f"{r['leftover_box']:>8} {sweep.fmt(r['p_leftover'], '.3g'):>7} {r['bricks_wrong']:>12} | " if four else "")
+              + (f"{r['leftover_box']:>8} {sweep.fmt(r['p_leftover'], '.3g'):>7} "
+                 f"{str(r['boxed_leftover_yellow']) + ' / ' + str(r['boxed_leftover_blue']):>16} {r['bricks_wrong']:>12} | " if four else "")
               + f"{r['paper_box']} box")
 
 
