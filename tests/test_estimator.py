@@ -366,7 +366,7 @@ def test_shipped_four_block_camera_policy_reads_the_blocks_and_heads_for_the_fir
 
     seen, true, end = jax.jit(jax.vmap(start))(jax.random.split(jax.random.PRNGKey(7), 8), jnp.arange(8) % 4)
     err = np.linalg.norm(np.asarray(seen) - np.asarray(true), axis=-1) * 1000  # (8, 4) mm
-    assert np.median(err) < 6 and err.max() < 20, err  # 3.4 and 10.3 mm when shipped
+    assert np.median(err) < 6 and err.max() < 20, err  # 3.4 and 10.3 mm with the DAgger round-1 estimator (reset specialist: 2.5 mm median on 1,024 resets)
     hands = np.stack([np.asarray(end)[:, 0:2], np.asarray(end)[:, 13:15]], 1)  # (8, 2 arms, xy)
     dist = np.linalg.norm(hands - np.asarray(true)[:, None, 0, :2], axis=2).min(1)
     assert (dist < 0.03).sum() >= 6, dist
