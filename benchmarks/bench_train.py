@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from ptejax import act, backbone, data, io, optim, train
+from ptejax import act, backbone, data, io, optim, profiling, train
 
 DATASHEET_BF16 = 989e12  # H100 SXM dense bf16 (NVIDIA datasheet; the H200 quotes the same): not a measurement
 
@@ -166,6 +166,19 @@ def top_ops(trace_dir, n=25) -> list:
     return [(name, round(ms, 3)) for name, ms in total.most_common(n)]
 
 
+PARTS = ("sample", "cvae", "backbone", "estimator", "encoder", "decoder", "adamw")  # act's, train's named scopes
+KINDS = ("conv", "group_norm", "attention", "mlp", "layer_norm", "dropout")
+
+
+def scope_profile(trace_dir, hlo_text, steps, wall_s) -> dict:
+    """Device time per step of the traced calls by the model's named scopes (profiling.by_scope)."""
+    xplanes = sorted(Path(trace_dir).glob("**/*.xplane.pb"))
+    if not xplanes:
+        return {}
+    events = profiling.device_events(str(xplanes[-1]))
+    return profiling.by_scope(events, profiling.hlo_sources(hlo_text), PARTS, KINDS, steps, wall_s)
+
+
 def bench(args) -> dict:
     """Lower, compile and time one row; returns its results."""
     cfg = model_config(args)
@@ -210,10 +223,12 @@ def bench(args) -> dict:
     jax.block_until_ready(metrics)
     dt = (time.perf_counter() - t0) / (args.steps // n * n)
     if args.trace:  # after the timing: the profiler's own cost stays out of it
+        t_trace = time.perf_counter()
         with jax.profiler.trace(args.trace, create_perfetto_trace=True):
             state, m = go(state, 2)
             jax.block_until_ready(m)
         res["trace_top_ops_2_calls_ms"] = top_ops(args.trace)
+        res["trace_by_scope"] = scope_profile(args.trace, compiled.as_text(), 2 * n, time.perf_counter() - t_trace)
     if args.breakdown:
         res["breakdown"] = breakdown(cfg, state.params, dev_ds, args.batch)
     res.update(step_ms=1e3 * dt, samples_per_s=args.batch / dt, loss=float(jnp.ravel(metrics["loss"])[-1]),

@@ -14,8 +14,9 @@
 #   after another would not fit a call), RESERVE s kept back for (3); SOLO=1 compiles the first row
 #   alone first, for an undisturbed compile time; (3) every row timed in its own bounded process, its
 #   program loaded from the cache (compile_s: the load; compile_s_cold: phase 2's compile, J sharing the
-#   CPUs and the GPU's autotuning; TRACE=1: the first row also profiles 2 calls, keeping its top device ops,
-#   and times sampling, loss and gradient apart); (4) R/table.md and R/table.csv.
+#   CPUs and the GPU's autotuning; TRACE=N: the first N rows also profile 2 calls, keeping their top device ops
+#   and their device time by the model's named scopes (trace_by_scope); BREAKDOWN=1: the first row also times
+#   sampling, loss and gradient apart, three more compiles); (4) R/table.md and R/table.csv.
 # The rows come in priority order; a row that would pass DEADLINE is skipped (the log says which).
 #   bash jobs/train_bench.sh                                                    (~9 min on an H100)
 #   ROWS="tiny:cnn:8:new:n2:state tiny:cnn:8:old:state" STEPS=4 PEAK_N=128 EXTRA="--episodes 4 --t-max 30" \
@@ -28,7 +29,7 @@ ROWS=${ROWS:-"base:cnn:256:new:n10 base:cnn:256:old small:cnn:256:new:n10 small:
   small:cnn:1024:new:n10 small:cnn:1024:old base:resnet18:1024:new:n10 base:resnet18:1024:old
   base:cnn:256:new:n1 base:cnn:256:new:f32act:n10 base:cnn:256:new:lax:n10 base:cnn:256:new:nofuse:n10
   base:cnn:256:new:scan:n10 base:cnn:256:new:n10:cublas"}
-J=${J:-16}; SOLO=${SOLO:-0}; TRACE=${TRACE:-1}; RESERVE=${RESERVE:-230}; STEPS=${STEPS:-30}; PEAK_N=${PEAK_N:-8192}; LIMIT=${LIMIT:-200}
+J=${J:-16}; SOLO=${SOLO:-0}; TRACE=${TRACE:-1}; BREAKDOWN=${BREAKDOWN:-0}; RESERVE=${RESERVE:-230}; STEPS=${STEPS:-30}; PEAK_N=${PEAK_N:-8192}; LIMIT=${LIMIT:-200}
 EXTRA=${EXTRA:---episodes 16 --warmup 1}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 source jobs/lib.sh
@@ -83,11 +84,12 @@ for row in "$@"; do
 done
 wait
 pack
-first=1
+traced=0
 for row in $ROWS; do
   n=${row//:/-}
   [ -f $R/$n.compile.json ] || { log "skipped $n: not compiled"; continue; }
-  more=""; [ $first = 1 ] && [ $TRACE = 1 ] && more="--trace $R/trace --breakdown"; first=0
+  more=""; [ $traced -lt $TRACE ] && more="--trace $R/trace-$n"; [ $traced = 0 ] && [ $BREAKDOWN = 1 ] && more="$more --breakdown"
+  traced=$(( traced + 1 ))
   run $LIMIT env XLA_FLAGS="$(xla_flags $row)" $(row_env $row) $BENCH $(flags $row) --peak-json $R/peak.json --out $R/$n.json $more
 done
 run 60 $BENCH --table $R

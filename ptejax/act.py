@@ -274,6 +274,7 @@ def init(key, cfg: ACTConfig) -> dict:
     return materialize(key, spec(cfg))
 
 
+@jax.named_scope("cvae")
 def cvae_encode(p, cfg, pose, actions, is_pad, key, train):
     """(D,) pose_t, (k, D) actions, (k,) is_pad -> mu, logvar, each (latent,)."""
     tokens = jnp.concatenate([p["cls"][None], dense(p["pose_proj"], pose, cfg)[None],
@@ -304,6 +305,7 @@ def estimator_spec(cfg, out_dim: int) -> dict:
     return p | {"hidden": dense_spec(d_in, hid), "out": dense_spec(hid, out_dim)}
 
 
+@jax.named_scope("estimator")
 def estimate(p, cfg, images):
     """(3, H, 2W, 3) images of ONE observation step -> the estimator's normalised reading (out_dim,)."""
     f = backbone.apply(p["backbone"], prep_images(images, cfg), cfg)  # (3, h, w, C)
@@ -313,6 +315,7 @@ def estimate(p, cfg, images):
     return dense(p["out"], f, cfg, jnp.float32)
 
 
+@jax.named_scope("backbone")
 def image_tokens(p, cfg, images):
     """(n_obs, 3, H, 2W, 3) images -> (n_obs * 3 * h * w, d) tokens."""
     x = prep_images(images, cfg).reshape(-1, *cfg.pair_hw, 3)  # (n_obs * 3, H, 2W, 3): one conv batch

@@ -55,6 +55,7 @@ def uses_im2col(cfg, c_in) -> bool:
     return cfg.conv_impl == "im2col" or (cfg.conv_impl == "mixed" and c_in < MIXED_MAX_CIN)
 
 
+@jax.named_scope("conv")
 def conv(p, x, stride, cfg):
     """SAME-padded convolution of an (N, H, W, C) batch; operands in cfg.mdt, output in cfg.adt."""
     x, w = x.astype(cfg.mdt), p["w"].astype(cfg.mdt)

@@ -308,6 +308,7 @@ def sample_indices(key, dev_ds, batch_size, chunk, n_obs=2):
     return obs_idx, act_idx, is_pad
 
 
+@jax.named_scope("sample")
 def sample(key, dev_ds, batch_size, chunk, n_obs=2, sharding=None) -> dict:
     """A normalised training batch (jittable; runs inside the train step).
 

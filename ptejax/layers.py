@@ -78,6 +78,7 @@ def norm_spec(d):
     return {"scale": Init((d,), fill=1.0), "bias": Init((d,))}
 
 
+@jax.named_scope("layer_norm")
 def layer_norm(p, x, eps=1e-5):
     """LayerNorm over the last axis, in float32."""
     mean = x.mean(-1, keepdims=True)
@@ -85,6 +86,7 @@ def layer_norm(p, x, eps=1e-5):
     return (x - mean) * jax.lax.rsqrt(var + eps) * p["scale"] + p["bias"]
 
 
+@jax.named_scope("group_norm")
 def group_norm(p, x, groups, eps=1e-5):
     """GroupNorm of an (N, H, W, C) feature map: statistics per image and channel group, in float32.
 
@@ -103,6 +105,7 @@ def group_norm(p, x, groups, eps=1e-5):
     return y.astype(x.dtype)
 
 
+@jax.named_scope("dropout")
 def dropout(key, x, rate, train):
     """Inverted dropout; identity unless training."""
     if not train or rate == 0.0:

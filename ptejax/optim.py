@@ -131,6 +131,7 @@ def init(params) -> OptState:
     return OptState(jnp.zeros((), jnp.int32), jax.tree.map(zeros, params), jax.tree.map(zeros, params))
 
 
+@jax.named_scope("adamw")
 def update(grads, state: OptState, params, cfg: AdamWConfig, lr=None):
     """Clip, then apply one AdamW step to every leaf. Returns (new_params, new_state).
 

@@ -4,6 +4,8 @@ Reads a compiled module's HLO text (its metadata names the Python source of ever
 collision_*.py, solver.py, smooth.py, constraint.py, ptejax's control.py, ...) and the kernel events
 of a JAX profiler trace (xplane), and sums device time per source file, category and op; the busy
 fraction (union of kernel intervals / wall time) says whether the card is working or waiting.
+`by_scope` sums the same events by the `jax.named_scope`s in each op's name (the train step's parts:
+backbone, encoder, decoder, ...; and inside them attention, group_norm, ...), forward and backward apart.
 """
 from __future__ import annotations
 
@@ -106,3 +108,50 @@ def summarize(events, sources: dict, wall_s: float, ctrl_steps: int) -> dict:
             "by_category_us_per_ctrl_step": {k: per_step(v) for k, v in by_cat.most_common()},
             "kernels_by_category_per_ctrl_step": {k: v / ctrl_steps for k, v in n_by_cat.most_common()},
             "top_ops_us_per_ctrl_step": {k: per_step(v) for k, v in by_op.most_common(40)}}
+
+
+TRANSFORMS = re.compile(r"^(?:\w+\()+|\)+$")  # jvp(vmap(encoder)) -> encoder
+
+
+def scope_path(op_name: str) -> tuple[bool, tuple[str, ...]]:
+    """(backward?, the named scopes of an op, outer first), transform wrappers and jit frames removed."""
+    names = [TRANSFORMS.sub("", part) for part in op_name.split("/")[:-1] if not part.startswith("jit(")]
+    return "transpose(" in op_name, tuple(n for n in names if n)
+
+
+def kernel_kind(name: str) -> str:
+    """A GPU kernel's kind from its name: attention (fused), conv (cuDNN), gemm, copy, or fusion."""
+    low = name.lower()
+    if "sdpa" in low or "fmha" in low or "flash" in low or "dot_do_o" in low:
+        return "attention"
+    if "fprop" in low or "dgrad" in low or "wgrad" in low or "conv" in low:
+        return "conv"
+    if "gemm" in low or "nvjet" in low or "cublas" in low or low.startswith(("cutlass", "sm90_xmma", "ampere")):
+        return "gemm"
+    if "memcpy" in low or "memset" in low:
+        return "copy"
+    return "fusion"
+
+
+def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int, wall_s: float) -> dict:
+    """Device ms per step by "fwd|bwd part/kind" (the outermost scope among parts, the innermost among kinds;
+    "other" where none), by part alone and by kernel kind, with the kernel count and busy fraction."""
+    cell, part_ms, kind_ms = collections.Counter(), collections.Counter(), collections.Counter()
+    intervals, n = [], 0
+    for name, start, dur, stats in events:
+        op = str(stats.get("hlo_op", name))
+        if op.split(".")[0] in ("while", "conditional", "call"):  # CPU thunks that contain others
+            continue
+        intervals.append((start, start + dur))
+        n += 1
+        back, path = scope_path(sources.get(op, ("?", ""))[1])
+        part = next((s for s in path if s in parts), "other")
+        kind = next((s for s in reversed(path) if s in kinds), "other")
+        ms = dur / 1e6 / steps
+        cell[f"{'bwd' if back else 'fwd'} {part}/{kind}"] += ms
+        part_ms[part] += ms
+        kind_ms[kernel_kind(name)] += ms
+    rounded = lambda c: {k: round(v, 4) for k, v in c.most_common()}
+    return {"steps": steps, "kernels_per_step": n / steps, "kernel_ms_per_step": sum(part_ms.values()),
+            "wall_ms_per_step": 1e3 * wall_s / steps, "busy_fraction": busy_ns(intervals) / 1e9 / wall_s,
+            "by_part": rounded(part_ms), "by_kernel_kind": rounded(kind_ms), "by_scope": rounded(cell)}

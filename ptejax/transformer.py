@@ -32,6 +32,7 @@ def project(p, x_q, x_kv, cfg):
     return dense(p["q"], x_q, cfg), k, v
 
 
+@jax.named_scope("attention")
 def attention(p, x_q, x_kv, cfg, kv_mask=None):
     """Multi-head attention of (Tq, D) queries over (Tk, D) keys; kv_mask (Tk,) True = attend."""
     h = cfg.n_heads
@@ -59,6 +60,7 @@ def mlp_spec(d, d_ff):
     return {"fc": dense_spec(d, d_ff), "proj": dense_spec(d_ff, d)}
 
 
+@jax.named_scope("mlp")
 def mlp(p, x, cfg, key, train):
     """GELU FFN with dropout on the hidden layer."""
     h = dropout(key, jax.nn.gelu(dense(p["fc"], x, cfg)), cfg.dropout, train)
@@ -116,12 +118,14 @@ def run_stack(layer_fn, layers, x, key, cfg):
     return jax.lax.scan(body, x, (stacked, None if key is None else jnp.stack(keys)))[0]
 
 
+@jax.named_scope("encoder")
 def encoder(p, x, cfg, key, train, mask=None):
     """Run a stack of encoder layers, then the final LayerNorm."""
     x = run_stack(lambda lp, x, k: enc_layer(lp, x, cfg, k, train, mask), p["layers"], x, key, cfg)
     return layer_norm(p["ln"], x)
 
 
+@jax.named_scope("decoder")
 def decoder(p, x, memory, cfg, key, train):
     """Run a stack of decoder layers, then the final LayerNorm."""
     x = run_stack(lambda lp, x, k: dec_layer(lp, x, memory, cfg, k, train), p["layers"], x, key, cfg)

@@ -43,3 +43,53 @@ def test_kernel_time_is_summed_by_category_and_busy_time_is_a_union():
     assert out["kernels"] == 2 and out["copies"] == {"MemcpyD2H": 1}
     assert out["by_category_us_per_ctrl_step"] == {"mjx solver": 0.005, "control": 0.005, "copies": 0.001}
     assert abs(out["busy_fraction"] - (15 + 2 + 4) / 100) < 1e-9
+
+
+def test_scope_path_strips_transforms_and_tells_backward():
+    assert profile_env.scope_path("jit(train_step)/transpose(jvp(vmap(encoder)))/mlp/dropout/mul") == \
+        (True, ("encoder", "mlp", "dropout"))
+    assert profile_env.scope_path("jit(s)/while/body/jvp(vmap(cvae))/encoder/attention/dot_general") == \
+        (False, ("while", "body", "cvae", "encoder", "attention"))
+    assert profile_env.scope_path("jit(f)/add") == (False, ())
+
+
+def test_by_scope_takes_the_outer_part_and_the_inner_kind():
+    sources = {"a": ("x.py", "jit(f)/jvp(vmap(cvae))/encoder/attention/dot_general"),
+               "b": ("x.py", "jit(f)/transpose(jvp(vmap(encoder)))/mlp/dropout/mul"),
+               "c": ("x.py", "jit(f)/adamw/mul")}
+    events = [("nvjet_gemm", 0, 2e6, {"hlo_op": "a"}), ("loop_fusion", 2e6, 4e6, {"hlo_op": "b"}),
+              ("loop_fusion", 8e6, 1e6, {"hlo_op": "c"}), ("sm90_xmma_fprop_x", 9e6, 1e6, {"hlo_op": "zz"})]
+    out = profile_env.by_scope(events, sources, ("cvae", "encoder", "adamw"), ("attention", "mlp", "dropout"),
+                               steps=2, wall_s=0.02)
+    assert out["by_scope"] == {"bwd encoder/dropout": 2.0, "fwd cvae/attention": 1.0, "fwd adamw/other": 0.5,
+                               "fwd other/other": 0.5}
+    assert out["by_kernel_kind"] == {"fusion": 2.5, "gemm": 1.0, "conv": 0.5}
+    assert out["kernels_per_step"] == 2 and abs(out["busy_fraction"] - 0.4) < 1e-9  # 8 of 20 ms
+
+
+def test_train_step_ops_carry_the_model_scopes():
+    """The tiny train step's lowered HLO: every convolution is the backbone's conv, forward and backward, and
+    the encoder's attention and the optimiser's update are named (what the train-step profile sums by)."""
+    import collections
+
+    import jax
+
+    from ptejax import act, data, optim, train
+    cfg = act.preset("tiny")
+    eps, lengths, _ = data.synthetic(2, t_max=30, state_dim=cfg.state_dim, image_hw=cfg.image_hw)
+    ds = data.from_episodes(eps, lengths)
+    state = jax.eval_shape(lambda: train.init_state(jax.random.PRNGKey(0), cfg))
+    lowered = train.jit_train_step.lower(state, data.to_device(ds), jax.random.PRNGKey(1), cfg=cfg,
+                                         ocfg=optim.AdamWConfig(), batch_size=2, mesh=train.make_mesh(jax.devices()[:1]))
+    hlo = lowered.as_text(dialect="hlo", debug_info=True)
+    src = profile_env.hlo_sources(hlo)
+    seen = collections.Counter()
+    for line in hlo.splitlines():
+        name = line.split("=")[0].strip()
+        back, path = profile_env.scope_path(src.get(name, ("?", ""))[1])
+        if " convolution(" in line:
+            assert path[0] == "backbone" and path[-1] == "conv", (name, path)
+            seen["bwd conv" if back else "fwd conv"] += 1
+        seen.update(f"{'bwd' if back else 'fwd'} {s}" for s in set(path) & {"attention", "adamw", "group_norm"})
+    assert seen["fwd conv"] == 2 * len(cfg.cnn_channels) and seen["bwd conv"] > 0, seen
+    assert all(seen[k] for k in ("fwd attention", "bwd attention", "fwd adamw", "fwd group_norm", "bwd group_norm")), seen
