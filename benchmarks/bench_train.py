@@ -103,14 +103,31 @@ def lower(cfg, args, mesh, ds, one_step=False):
     return train.jit_train_steps.lower(s_av, d_av, k_av, n=args.steps_per_call, **statics)
 
 
-def xla_flops(stage):
-    """FLOPs per XLA's cost analysis of a Lowered or Compiled program (per device), or None."""
+def xla_cost(stage, key="flops"):
+    """One figure ("flops", "bytes accessed") of XLA's cost analysis of a Lowered or Compiled program (per device),
+    or None."""
     try:
         cost = stage.cost_analysis()
         cost = cost[0] if isinstance(cost, list) else cost
-        return float(cost["flops"])
+        return float(cost[key])
     except Exception:  # cost analysis is best-effort across backends and versions
         return None
+
+
+def copy_bandwidth(mib: int = 1024, reps: int = 20) -> float:
+    """Achieved bytes/s of x + 1 over a float32 array of `mib` MiB (each element read once and written once),
+    best of 3 runs: the memory bandwidth that bounds the step's elementwise fusions."""
+    x = jnp.zeros((mib * 2**18,), jnp.float32)
+    f = jax.jit(lambda x: x + 1)
+    f(x).block_until_ready()
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            y = f(x)
+        y.block_until_ready()
+        best = min(best, time.perf_counter() - t0)
+    return 2 * x.nbytes * reps / best
 
 
 def matmul_peak(n: int, reps: int = 20) -> float:
@@ -170,13 +187,13 @@ PARTS = ("sample", "cvae", "backbone", "estimator", "encoder", "decoder", "adamw
 KINDS = ("conv", "group_norm", "attention", "mlp", "layer_norm", "dropout")
 
 
-def scope_profile(trace_dir, hlo_text, steps, wall_s) -> dict:
+def scope_profile(trace_dir, hlo_text, steps) -> dict:
     """Device time per step of the traced calls by the model's named scopes (profiling.by_scope)."""
     xplanes = sorted(Path(trace_dir).glob("**/*.xplane.pb"))
     if not xplanes:
         return {}
     events = profiling.device_events(str(xplanes[-1]))
-    return profiling.by_scope(events, profiling.hlo_sources(hlo_text), PARTS, KINDS, steps, wall_s)
+    return profiling.by_scope(events, profiling.hlo_sources(hlo_text), PARTS, KINDS, steps)
 
 
 def bench(args) -> dict:
@@ -201,8 +218,11 @@ def bench(args) -> dict:
            "analytic_gflop_per_step": 3 * fwd * args.batch / 1e9}
     if args.compile_only:  # XLA's count of one step (a scan's cost analysis counts its body once); the
         # compiled program's count first: on the GPU (jax 0.11.2) the lowered one's cost analysis gave none
-        flops = xla_flops(compiled) or xla_flops(lowered if n == 1 else lower(cfg, args, mesh, ds, one_step=True))
-        res["xla_gflop_per_step_per_device"] = (flops or float("nan")) / 1e9
+        one = lambda: lowered if n == 1 else lower(cfg, args, mesh, ds, one_step=True)
+        for key, name, unit in (("flops", "xla_gflop_per_step_per_device", 1e9),
+                                # what XLA's ops read and write: the traffic the elementwise fusions are bound by
+                                ("bytes accessed", "xla_gb_accessed_per_step_per_device", 1e9)):
+            res[name] = (xla_cost(compiled, key) or xla_cost(one(), key) or float("nan")) / unit
         return res
     dev_ds = data.to_device(ds, rep)
     state = jax.device_put(train.init_state(jax.random.PRNGKey(0), cfg), rep)
@@ -223,12 +243,11 @@ def bench(args) -> dict:
     jax.block_until_ready(metrics)
     dt = (time.perf_counter() - t0) / (args.steps // n * n)
     if args.trace:  # after the timing: the profiler's own cost stays out of it
-        t_trace = time.perf_counter()
         with jax.profiler.trace(args.trace, create_perfetto_trace=True):
             state, m = go(state, 2)
             jax.block_until_ready(m)
         res["trace_top_ops_2_calls_ms"] = top_ops(args.trace)
-        res["trace_by_scope"] = scope_profile(args.trace, compiled.as_text(), 2 * n, time.perf_counter() - t_trace)
+        res["trace_by_scope"] = scope_profile(args.trace, compiled.as_text(), 2 * n)
     if args.breakdown:
         res["breakdown"] = breakdown(cfg, state.params, dev_ds, args.batch)
     res.update(step_ms=1e3 * dt, samples_per_s=args.batch / dt, loss=float(jnp.ravel(metrics["loss"])[-1]),
@@ -242,7 +261,8 @@ def bench(args) -> dict:
 
 
 COLUMNS = ("name", "device_kind", "batch", "step_ms", "samples_per_s", "model_tflops_per_s", "mfu",
-           "mfu_datasheet_989", "analytic_gflop_per_step", "xla_gflop_per_step_per_device", "compile_s_cold",
+           "mfu_datasheet_989", "analytic_gflop_per_step", "xla_gflop_per_step_per_device",
+           "xla_gb_accessed_per_step_per_device", "compile_s_cold",
            "compile_s", "lower_s")
 
 
@@ -272,6 +292,7 @@ def main(argv=None) -> dict:
         return {"rows": table(args.table)}
     if args.peak:
         res = {"peak_tflops": matmul_peak(args.peak_n) / 1e12, "n": args.peak_n, "dtype": "bfloat16",
+               "copy_gb_per_s": copy_bandwidth(max(1, min(1024, args.peak_n // 8))) / 1e9,
                "device_kind": jax.devices()[0].device_kind}
     else:
         if args.steps < args.steps_per_call or args.steps % args.steps_per_call:

@@ -110,6 +110,9 @@ def summarize(events, sources: dict, wall_s: float, ctrl_steps: int) -> dict:
             "top_ops_us_per_ctrl_step": {k: per_step(v) for k, v in by_op.most_common(40)}}
 
 
+# A GPU kernel named after its fusion: "input_add_transpose_fusion_6" is HLO's input_add_transpose_fusion.6
+# (events inside a CUDA-graph command buffer may carry no hlo_op of their own).
+KERNEL_SUFFIX = re.compile(r"_(\d+)$")
 TRANSFORMS = re.compile(r"^(?:\w+\()+|\)+$")  # jvp(vmap(encoder)) -> encoder
 
 
@@ -133,10 +136,11 @@ def kernel_kind(name: str) -> str:
     return "fusion"
 
 
-def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int, wall_s: float) -> dict:
+def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int) -> dict:
     """Device ms per step by "fwd|bwd part/kind" (the outermost scope among parts, the innermost among kinds;
-    "other" where none), by part alone and by kernel kind, with the kernel count and busy fraction."""
-    cell, part_ms, kind_ms = collections.Counter(), collections.Counter(), collections.Counter()
+    "other" where none), by part alone and by kernel kind, with the kernel count and the busy fraction of
+    the kernels' span (first start to last end); unmatched_top: the longest kernels no HLO op was found for."""
+    cell, part_ms, kind_ms, unnamed = (collections.Counter() for _ in range(4))
     intervals, n = [], 0
     for name, start, dur, stats in events:
         op = str(stats.get("hlo_op", name))
@@ -144,6 +148,9 @@ def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int, wall
             continue
         intervals.append((start, start + dur))
         n += 1
+        op = next((o for o in (op, name, KERNEL_SUFFIX.sub(r".\1", name)) if o in sources), op)
+        if op not in sources:
+            unnamed[f"{name[:80]} {sorted(stats)}"] += dur / 1e6 / steps
         back, path = scope_path(sources.get(op, ("?", ""))[1])
         part = next((s for s in path if s in parts), "other")
         kind = next((s for s in reversed(path) if s in kinds), "other")
@@ -152,6 +159,8 @@ def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int, wall
         part_ms[part] += ms
         kind_ms[kernel_kind(name)] += ms
     rounded = lambda c: {k: round(v, 4) for k, v in c.most_common()}
+    span = max(e for _, e in intervals) - min(s for s, _ in intervals) if intervals else float("nan")
     return {"steps": steps, "kernels_per_step": n / steps, "kernel_ms_per_step": sum(part_ms.values()),
-            "wall_ms_per_step": 1e3 * wall_s / steps, "busy_fraction": busy_ns(intervals) / 1e9 / wall_s,
-            "by_part": rounded(part_ms), "by_kernel_kind": rounded(kind_ms), "by_scope": rounded(cell)}
+            "span_ms_per_step": span / 1e6 / steps, "busy_fraction": busy_ns(intervals) / span,
+            "by_part": rounded(part_ms), "by_kernel_kind": rounded(kind_ms), "by_scope": rounded(cell),
+            "unmatched_top": rounded(collections.Counter(dict(unnamed.most_common(12))))}

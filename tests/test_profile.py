@@ -60,11 +60,12 @@ def test_by_scope_takes_the_outer_part_and_the_inner_kind():
     events = [("nvjet_gemm", 0, 2e6, {"hlo_op": "a"}), ("loop_fusion", 2e6, 4e6, {"hlo_op": "b"}),
               ("loop_fusion", 8e6, 1e6, {"hlo_op": "c"}), ("sm90_xmma_fprop_x", 9e6, 1e6, {"hlo_op": "zz"})]
     out = profile_env.by_scope(events, sources, ("cvae", "encoder", "adamw"), ("attention", "mlp", "dropout"),
-                               steps=2, wall_s=0.02)
+                               steps=2)
     assert out["by_scope"] == {"bwd encoder/dropout": 2.0, "fwd cvae/attention": 1.0, "fwd adamw/other": 0.5,
                                "fwd other/other": 0.5}
     assert out["by_kernel_kind"] == {"fusion": 2.5, "gemm": 1.0, "conv": 0.5}
-    assert out["kernels_per_step"] == 2 and abs(out["busy_fraction"] - 0.4) < 1e-9  # 8 of 20 ms
+    assert out["kernels_per_step"] == 2 and abs(out["busy_fraction"] - 0.8) < 1e-9  # 8 of 10 ms
+    assert list(out["unmatched_top"]) == ["sm90_xmma_fprop_x ['hlo_op']"]
 
 
 def test_train_step_ops_carry_the_model_scopes():
