@@ -139,8 +139,10 @@ def kernel_kind(name: str) -> str:
 def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int) -> dict:
     """Device ms per step by "fwd|bwd part/kind" (the outermost scope among parts, the innermost among kinds;
     "other" where none), by part alone and by kernel kind, with the kernel count and the busy fraction of
-    the kernels' span (first start to last end); unmatched_top: the longest kernels no HLO op was found for."""
-    cell, part_ms, kind_ms, unnamed = (collections.Counter() for _ in range(4))
+    the kernels' span (first start to last end); unmatched_top: the longest kernels no HLO op was found for;
+    top_kernels: the longest kernels by name, with the op name (its scopes) of the last of each."""
+    cell, part_ms, kind_ms, unnamed, top = (collections.Counter() for _ in range(5))
+    where = {}
     intervals, n = [], 0
     for name, start, dur, stats in events:
         op = str(stats.get("hlo_op", name))
@@ -155,6 +157,8 @@ def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int) -> d
         part = next((s for s in path if s in parts), "other")
         kind = next((s for s in reversed(path) if s in kinds), "other")
         ms = dur / 1e6 / steps
+        top[name[:80]] += ms
+        where[name[:80]] = sources.get(op, ("?", ""))[1][-160:]
         cell[f"{'bwd' if back else 'fwd'} {part}/{kind}"] += ms
         part_ms[part] += ms
         kind_ms[kernel_kind(name)] += ms
@@ -163,4 +167,5 @@ def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int) -> d
     return {"steps": steps, "kernels_per_step": n / steps, "kernel_ms_per_step": sum(part_ms.values()),
             "span_ms_per_step": span / 1e6 / steps, "busy_fraction": busy_ns(intervals) / span,
             "by_part": rounded(part_ms), "by_kernel_kind": rounded(kind_ms), "by_scope": rounded(cell),
-            "unmatched_top": rounded(collections.Counter(dict(unnamed.most_common(12))))}
+            "unmatched_top": rounded(collections.Counter(dict(unnamed.most_common(12)))),
+            "top_kernels": [(k, round(v, 4), where[k]) for k, v in top.most_common(40)]}
