@@ -33,16 +33,17 @@ def project(p, x_q, x_kv, cfg):
 
 
 @jax.named_scope("attention")
-def attention(p, x_q, x_kv, cfg, kv_mask=None):
-    """Multi-head attention of (Tq, D) queries over (Tk, D) keys; kv_mask (Tk,) True = attend."""
+def attention(p, x_q, x_kv, cfg, kv_mask=None, kv_len=None):
+    """Multi-head attention of (Tq, D) queries over (Tk, D) keys; kv_mask (Tk,) True = attend; kv_len: only the
+    first kv_len keys are real (the fused form's padding, see pad8)."""
     h = cfg.n_heads
     q, k, v = project(p, x_q, x_kv, cfg)
     q, k, v = (y.reshape(y.shape[0], h, -1) for y in (q, k, v))  # (T, H, Dh)
-    if cfg.attn_impl != "einsum" and kv_mask is None:  # fused: the (H, Tq, Tk) scores never reach memory
+    if fused(cfg, kv_mask):  # the (H, Tq, Tk) scores never reach memory
         # cuDNN's kernel refuses odd lengths (the encoder's 149 tokens): pad to a multiple of 8, and the
         # padded keys are masked by their count (key_value_seq_lengths), so the result is unchanged
-        tq, tk = q.shape[0], k.shape[0]
-        pad = lambda y: jnp.pad(y, ((0, -y.shape[0] % 8), (0, 0), (0, 0)))[None].astype(cfg.mdt)  # (1, T8, H, Dh)
+        tq, tk = q.shape[0], k.shape[0] if kv_len is None else kv_len
+        pad = lambda y: pad8(y)[None].astype(cfg.mdt)  # (1, T8, H, Dh)
         out = jax.nn.dot_product_attention(pad(q), pad(k), pad(v), key_value_seq_lengths=jnp.array([tk]),
                                            implementation=cfg.attn_impl)[0, :tq].astype(cfg.adt)
         return dense(p["o"], out.reshape(tq, -1), cfg)
@@ -53,6 +54,16 @@ def attention(p, x_q, x_kv, cfg, kv_mask=None):
     w = jax.nn.softmax(scores, axis=-1)  # (H, Tq, Tk), float32
     out = jnp.einsum("hqk,khd->qhd", w.astype(cfg.mdt), v.astype(cfg.mdt), preferred_element_type=cfg.adt)
     return dense(p["o"], out.reshape(x_q.shape[0], -1), cfg)  # (Tq, D)
+
+
+def pad8(x):
+    """Zero rows appended to a multiple of 8 (none if it is one already): the fused kernel's lengths."""
+    return jnp.pad(x, ((0, -x.shape[0] % 8),) + ((0, 0),) * (x.ndim - 1))
+
+
+def fused(cfg, mask=None) -> bool:
+    """Whether attention runs as the fused call (unmasked, attn_impl xla or cudnn)."""
+    return cfg.attn_impl != "einsum" and mask is None
 
 
 def mlp_spec(d, d_ff):
@@ -73,11 +84,11 @@ def enc_layer_spec(cfg):
     return {"ln1": norm_spec(d), "attn": attn_spec(d), "ln2": norm_spec(d), "mlp": mlp_spec(d, cfg.d_ff)}
 
 
-def enc_layer(p, x, cfg, key, train, mask=None):
-    """x + attn(ln(x)); x + mlp(ln(x)) on (T, D) tokens."""
+def enc_layer(p, x, cfg, key, train, mask=None, kv_len=None):
+    """x + attn(ln(x)); x + mlp(ln(x)) on (T, D) tokens (of which the first kv_len are real, if given)."""
     k1, k2, k3 = split(key, 3)
     h = layer_norm(p["ln1"], x)
-    x = x + dropout(k1, attention(p["attn"], h, h, cfg, mask), cfg.dropout, train)
+    x = x + dropout(k1, attention(p["attn"], h, h, cfg, mask, kv_len), cfg.dropout, train)
     h = layer_norm(p["ln2"], x)
     return x + dropout(k2, mlp(p["mlp"], h, cfg, k3, train), cfg.dropout, train)
 
@@ -89,13 +100,13 @@ def dec_layer_spec(cfg):
             "cross": attn_spec(d), "ln3": norm_spec(d), "mlp": mlp_spec(d, cfg.d_ff)}
 
 
-def dec_layer(p, x, memory, cfg, key, train):
-    """One decoder block on (k, D) queries attending to (T, D) memory."""
+def dec_layer(p, x, memory, cfg, key, train, mem_len=None):
+    """One decoder block on (k, D) queries attending to (T, D) memory (its first mem_len rows real, if given)."""
     k1, k2, k3, k4 = split(key, 4)
     h = layer_norm(p["ln1"], x)
     x = x + dropout(k1, attention(p["self"], h, h, cfg), cfg.dropout, train)
     h = layer_norm(p["ln2"], x)
-    x = x + dropout(k2, attention(p["cross"], h, memory, cfg), cfg.dropout, train)
+    x = x + dropout(k2, attention(p["cross"], h, memory, cfg, kv_len=mem_len), cfg.dropout, train)
     h = layer_norm(p["ln3"], x)
     return x + dropout(k3, mlp(p["mlp"], h, cfg, k4, train), cfg.dropout, train)
 
@@ -120,15 +131,18 @@ def run_stack(layer_fn, layers, x, key, cfg):
 
 @jax.named_scope("encoder")
 def encoder(p, x, cfg, key, train, mask=None):
-    """Run a stack of encoder layers, then the final LayerNorm."""
-    x = run_stack(lambda lp, x, k: enc_layer(lp, x, cfg, k, train, mask), p["layers"], x, key, cfg)
-    return layer_norm(p["ln"], x)
+    """Run a stack of encoder layers, then the final LayerNorm. The fused form pads the tokens once, here, not
+    in every layer (the padded rows are never attended to and are cut off at the end)."""
+    t, x = x.shape[0], pad8(x) if fused(cfg, mask) else x
+    x = run_stack(lambda lp, x, k: enc_layer(lp, x, cfg, k, train, mask, t), p["layers"], x, key, cfg)
+    return layer_norm(p["ln"], x)[:t]
 
 
 @jax.named_scope("decoder")
 def decoder(p, x, memory, cfg, key, train):
-    """Run a stack of decoder layers, then the final LayerNorm."""
-    x = run_stack(lambda lp, x, k: dec_layer(lp, x, memory, cfg, k, train), p["layers"], x, key, cfg)
+    """Run a stack of decoder layers, then the final LayerNorm (the fused form pads the memory once, here)."""
+    t, memory = memory.shape[0], pad8(memory) if fused(cfg) else memory
+    x = run_stack(lambda lp, x, k: dec_layer(lp, x, memory, cfg, k, train, t), p["layers"], x, key, cfg)
     return layer_norm(p["ln"], x)
 
 
