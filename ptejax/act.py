@@ -195,8 +195,9 @@ def runtime(step: str = "new", bf16: bool = False, fused_attention: bool = False
         return {"matmul_dtype": dtype, "act_dtype": "float32", "conv_impl": "lax", "fuse_qkv": False,
                 "scan_layers": False}
     # Stacks unrolled: on an H100 the lax.scan over layers cost the base step 10 ms of 38 (copies of the
-    # stacked carries in the backward pass), more than any other lever gained (experiments/RESULTS.md).
-    return {"matmul_dtype": dtype, "act_dtype": dtype, "conv_impl": "mixed", "fuse_qkv": True, "scan_layers": False,
+    # stacked carries in the backward pass), more than any other lever gained. Convolutions by cuDNN, the stem
+    # too: the im2col stem's patch stack was 0.9 ms of a 23.5 ms base step on an H200 (experiments/RESULTS.md).
+    return {"matmul_dtype": dtype, "act_dtype": dtype, "conv_impl": "lax", "fuse_qkv": True, "scan_layers": False,
             "attn_impl": "cudnn" if fused_attention and bf16 else "einsum"}
 
 

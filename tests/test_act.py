@@ -161,13 +161,14 @@ def test_im2col_model_matches_lax(tiny):
 
 
 def test_new_runtime_fields_keep_the_model_function(tiny):
-    """Fused q/k/v and im2col stem (float32): the same chunk as the original runtime, to rounding."""
+    """Fused q/k/v (float32), and the im2col stem: the same chunk as the original runtime, to rounding."""
     cfg, params = tiny
     obs, actions = example(cfg)
     ref = APPLY(params, cfg, obs, actions, np.zeros(25, bool))[0]
     new = act.preset("tiny", state_dim=S, **act.runtime("new", bf16=False))
-    assert (new.conv_impl, new.fuse_qkv, new.act_dtype) == ("mixed", True, "float32")
-    np.testing.assert_allclose(APPLY(params, new, obs, actions, np.zeros(25, bool))[0], ref, rtol=1e-4, atol=1e-4)
+    assert (new.conv_impl, new.fuse_qkv, new.act_dtype) == ("lax", True, "float32")
+    for cfg_new in (new, dataclasses.replace(new, conv_impl="mixed")):
+        np.testing.assert_allclose(APPLY(params, cfg_new, obs, actions, np.zeros(25, bool))[0], ref, rtol=1e-4, atol=1e-4)
     with pytest.raises(ValueError, match="step='fast'"):
         act.runtime("fast")
 

@@ -101,8 +101,8 @@ def test_resume_refuses_another_config(dataset, full_run):
         fit(dataset, out, resume=True, cfg=dataclasses.replace(CFG, kl_weight=5.0))
     with pytest.raises(checkpoint.CheckpointError, match=r"train\.batch: checkpoint 16, this run 8"):
         fit(dataset, out, resume=True, batch=8)
-    with pytest.raises(checkpoint.CheckpointError, match=r"model\.conv_impl: checkpoint 'mixed', this run 'lax'"):
-        fit(dataset, out, resume=True, cfg=dataclasses.replace(CFG, conv_impl="lax"))  # runtime fields count
+    with pytest.raises(checkpoint.CheckpointError, match=r"model\.conv_impl: checkpoint 'lax', this run 'mixed'"):
+        fit(dataset, out, resume=True, cfg=dataclasses.replace(CFG, conv_impl="mixed"))  # runtime fields count
 
 
 def first_reads(dataset, start=5):
