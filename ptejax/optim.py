@@ -18,7 +18,6 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,27 +113,16 @@ def decay_mask(params):
     return jax.tree.map(decays, params)
 
 
-def adamw(g, m, v, p, decay, t, lr, cfg: AdamWConfig):
-    """One AdamW update of flat float32 vectors (decay: 1 where weight decay applies, else 0); t is the 1-based
-    update count. Returns (p, m, v)."""
+def adamw_leaf(g, m, v, p, t, lr, cfg: AdamWConfig):
+    """One AdamW update of a single array; t is the 1-based update count. Returns (p, m, v)."""
     m = cfg.b1 * m + (1.0 - cfg.b1) * g
     v = cfg.b2 * v + (1.0 - cfg.b2) * jnp.square(g)
     m_hat = m / (1.0 - cfg.b1**t)
     v_hat = v / (1.0 - cfg.b2**t)
-    delta = m_hat / (jnp.sqrt(v_hat) + cfg.eps) + cfg.weight_decay * decay * p
-    return p - lr * delta, m, v
-
-
-def flatten(tree) -> jax.Array:
-    """All leaves, raveled and concatenated, in float32: (N,)."""
-    return jnp.concatenate([x.astype(jnp.float32).ravel() for x in jax.tree.leaves(tree)])
-
-
-def unflatten(flat, like):
-    """Inverse of flatten: the (N,) vector cut into leaves shaped and typed like `like`'s."""
-    leaves, cuts = jax.tree.leaves(like), np.cumsum([x.size for x in jax.tree.leaves(like)])[:-1]
-    parts = jnp.split(flat, cuts)
-    return jax.tree.unflatten(jax.tree.structure(like), [q.reshape(x.shape).astype(x.dtype) for q, x in zip(parts, leaves)])
+    delta = m_hat / (jnp.sqrt(v_hat) + cfg.eps)
+    if decays(p):
+        delta = delta + cfg.weight_decay * p
+    return (p - lr * delta).astype(p.dtype), m, v
 
 
 def init(params) -> OptState:
@@ -148,14 +136,11 @@ def update(grads, state: OptState, params, cfg: AdamWConfig, lr=None):
     """Clip, then apply one AdamW step to every leaf. Returns (new_params, new_state).
 
     lr: this step's learning rate (may be traced), instead of cfg's schedule."""
-    # ONE elementwise update over the concatenated leaves: per leaf, XLA ran a reduction and an update kernel
-    # each (~250 leaves), 1.2 ms of a 23.5 ms base step on an H200 for work worth 0.1 ms of memory traffic
-    g, m, v, p = (flatten(x) for x in (grads, state.mu, state.nu, params))
-    if cfg.clip_norm > 0:
-        norm = jnp.sqrt(jnp.sum(jnp.square(g)))
-        g = g * jnp.where(norm > cfg.clip_norm, cfg.clip_norm / norm, 1.0)
+    grads = clip_by_global_norm(grads, cfg.clip_norm)
     lr = warmup_cosine(state.step, cfg) if lr is None else lr
     t = (state.step + 1).astype(jnp.float32)
-    decay = jnp.concatenate([jnp.full(x.size, float(decays(x)), jnp.float32) for x in jax.tree.leaves(params)])
-    p, m, v = adamw(g, m, v, p, decay, t, lr, cfg)
-    return unflatten(p, params), OptState(state.step + 1, unflatten(m, state.mu), unflatten(v, state.nu))
+    leaf = lambda g, m, v, p: adamw_leaf(g.astype(jnp.float32), m, v, p, t, lr, cfg)
+    out = jax.tree.map(leaf, grads, state.mu, state.nu, params)  # each leaf -> (p, m, v)
+    triple = jax.tree.structure((0, 0, 0))
+    new_p, new_m, new_v = jax.tree.transpose(jax.tree.structure(params), triple, out)
+    return new_p, OptState(state.step + 1, new_m, new_v)
