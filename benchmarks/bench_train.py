@@ -49,6 +49,7 @@ def parse(argv=None):
     p.add_argument("--scan-layers", type=int, choices=(0, 1), default=None, help="override the step's")
     p.add_argument("--dropout", type=float, default=None, help="override the preset's")
     p.add_argument("--attn-impl", choices=act.ATTN_IMPLS, default=None, help="override the step's attention")
+    p.add_argument("--flat-adamw", action="store_true", help="AdamW as one update over the concatenated leaves")
     p.add_argument("--state-only", action="store_true")
     p.add_argument("--backbone", choices=sorted(backbone.BACKBONES), default=None)
     p.add_argument("--episodes", type=int, default=64, help="synthetic episodes on device")
@@ -95,7 +96,7 @@ def lower(cfg, args, mesh, ds, one_step=False):
     rep = train.replicated(mesh)
     state = jax.eval_shape(lambda: train.init_state(jax.random.PRNGKey(0), cfg))
     dev_like = jax.eval_shape(lambda: data.to_device(ds))
-    ocfg = optim.AdamWConfig(lr=1e-4, warmup_steps=10, total_steps=10_000)
+    ocfg = optim.AdamWConfig(lr=1e-4, warmup_steps=10, total_steps=10_000, flat=args.flat_adamw)
     s_av, d_av, k_av = avals(state, rep), avals(dev_like, rep), avals(jax.eval_shape(lambda: jax.random.PRNGKey(0)), rep)
     statics = dict(cfg=cfg, ocfg=ocfg, batch_size=args.batch, mesh=mesh, aug_shift=0)
     if one_step or args.steps_per_call == 1:
@@ -213,7 +214,7 @@ def bench(args) -> dict:
     res = {"name": args.name, "preset": args.preset, "backbone": cfg.backbone, "step": args.step,
            "steps_per_call": n, "batch": args.batch, "images": cfg.use_images, "matmul_dtype": cfg.matmul_dtype,
            "act_dtype": cfg.act_dtype, "conv_impl": cfg.conv_impl, "fuse_qkv": cfg.fuse_qkv, "scan_layers": cfg.scan_layers,
-           "attn_impl": cfg.attn_impl, "dropout": cfg.dropout, "prng": jax.config.jax_default_prng_impl, "devices": mesh.size,
+           "attn_impl": cfg.attn_impl, "flat_adamw": args.flat_adamw, "dropout": cfg.dropout, "prng": jax.config.jax_default_prng_impl, "devices": mesh.size,
            "device_kind": jax.devices()[0].device_kind, "jax": jax.__version__, "lower_s": t1 - t0, "compile_s": t2 - t1,
            "analytic_gflop_per_step": 3 * fwd * args.batch / 1e9}
     if args.compile_only:  # XLA's count of one step (a scan's cost analysis counts its body once); the

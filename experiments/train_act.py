@@ -53,6 +53,7 @@ def parse(argv=None):
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--weight-decay", type=float, default=1e-4)
     p.add_argument("--clip", type=float, default=1.0, help="global-norm clip (0: off)")
+    p.add_argument("--flat-adamw", action="store_true", help="AdamW as one update over the concatenated leaves")
     p.add_argument("--min-lr-ratio", type=float, default=0.1, help="cosine floor as a fraction of lr")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from OUT/ckpt if present (else start afresh)")
@@ -137,7 +138,8 @@ def run_configs(args):
                              steps_per_call=args.steps_per_call, aug_shift=args.aug_shift)
     lr = optim.scale_lr(args.lr, args.batch, args.lr_ref_batch, args.lr_scale)
     ocfg = optim.AdamWConfig(lr=lr, weight_decay=args.weight_decay, clip_norm=args.clip,
-                             warmup_steps=args.warmup, total_steps=args.steps, min_lr_ratio=args.min_lr_ratio)
+                             warmup_steps=args.warmup, total_steps=args.steps, min_lr_ratio=args.min_lr_ratio,
+                             flat=args.flat_adamw)
     return ocfg, tcfg
 
 

@@ -5,7 +5,7 @@
 #   scan (each transformer stack as one lax.scan over its layers; the new step unrolls them: the scan's
 #   carry copies cost it 10 ms of 38 on an H100), noscan (unrolled, the default),
 #   cudnn|xla (attention by jax.nn.dot_product_attention: cuDNN's fused kernel, or its XLA form),
-#   nodrop (dropout 0: what the dropout masks cost), rbg (JAX_DEFAULT_PRNG_IMPL=rbg: the masks' random bits
+#   nodrop (dropout 0: what the dropout masks cost), flatopt (AdamW as one update over the concatenated leaves), rbg (JAX_DEFAULT_PRNG_IMPL=rbg: the masks' random bits
 #   by XLA's RngBitGenerator instead of threefry), f32 (float32 matmuls; rows are bf16 otherwise), state (no images), cublas (XLA_FLAGS: GEMMs by cuBLAS, no
 #   Triton GEMM autotuning: a compile-time lever). "old" is the original step (f32
 #   activations, cuDNN convs, one step a call), "new" act.runtime("new", bf16=True).
@@ -44,6 +44,7 @@ flags() {  # row -> bench_train.py flags
       lax|im2col|mixed) f="$f --conv-impl $o" ;;
       cudnn|xla) f="$f --attn-impl $o" ;;
       nodrop) f="$f --dropout 0" ;;
+      flatopt) f="$f --flat-adamw" ;;
       rbg) ;;  # an environment variable: row_env
       f32act) f="$f --act-dtype float32" ;;
       nofuse) f="$f --fuse-qkv 0" ;;

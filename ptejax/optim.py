@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,6 +34,10 @@ class AdamWConfig:
     warmup_steps: int = 0
     total_steps: int = 0  # 0: constant lr after warmup; else cosine decay to min_lr_ratio * lr
     min_lr_ratio: float = 0.1
+    # True: ONE update over all leaves concatenated (the same arithmetic) instead of a kernel or two per leaf:
+    # per leaf, AdamW took 1.2 ms of the base step's 23.5 ms on an H200 for ~0.1 ms of memory traffic. Not yet
+    # timed on a GPU (the `flatopt` row of jobs/train_bench.sh), so off by default.
+    flat: bool = False
 
     def __post_init__(self):
         """One clear error per bad value (a NaN learning rate would train NaN weights without a word)."""
@@ -125,6 +130,33 @@ def adamw_leaf(g, m, v, p, t, lr, cfg: AdamWConfig):
     return (p - lr * delta).astype(p.dtype), m, v
 
 
+def flatten(tree) -> jax.Array:
+    """All leaves raveled and concatenated in float32: (N,)."""
+    return jnp.concatenate([x.astype(jnp.float32).ravel() for x in jax.tree.leaves(tree)])
+
+
+def unflatten(flat, like):
+    """Inverse of flatten: the (N,) vector cut into leaves shaped and typed like `like`'s."""
+    leaves = jax.tree.leaves(like)
+    parts = jnp.split(flat, np.cumsum([x.size for x in leaves])[:-1])
+    return jax.tree.unflatten(jax.tree.structure(like), [q.reshape(x.shape).astype(x.dtype) for q, x in zip(parts, leaves)])
+
+
+def flat_update(grads, state, params, lr, cfg: AdamWConfig):
+    """update() as one elementwise program over the concatenated leaves. Returns (new_params, new_state)."""
+    g, m, v, p = (flatten(x) for x in (grads, state.mu, state.nu, params))
+    if cfg.clip_norm > 0:
+        norm = jnp.sqrt(jnp.sum(jnp.square(g)))
+        g = g * jnp.where(norm > cfg.clip_norm, cfg.clip_norm / norm, 1.0)
+    decay = jnp.concatenate([jnp.full(x.size, float(decays(x)), jnp.float32) for x in jax.tree.leaves(params)])
+    t = (state.step + 1).astype(jnp.float32)
+    m = cfg.b1 * m + (1.0 - cfg.b1) * g
+    v = cfg.b2 * v + (1.0 - cfg.b2) * jnp.square(g)
+    delta = (m / (1.0 - cfg.b1**t)) / (jnp.sqrt(v / (1.0 - cfg.b2**t)) + cfg.eps) + cfg.weight_decay * decay * p
+    new = OptState(state.step + 1, unflatten(m, state.mu), unflatten(v, state.nu))
+    return unflatten(p - lr * delta, params), new
+
+
 def init(params) -> OptState:
     """Zero moments shaped like `params` (float32) and step 0."""
     zeros = lambda p: jnp.zeros(p.shape, jnp.float32)
@@ -136,8 +168,10 @@ def update(grads, state: OptState, params, cfg: AdamWConfig, lr=None):
     """Clip, then apply one AdamW step to every leaf. Returns (new_params, new_state).
 
     lr: this step's learning rate (may be traced), instead of cfg's schedule."""
-    grads = clip_by_global_norm(grads, cfg.clip_norm)
     lr = warmup_cosine(state.step, cfg) if lr is None else lr
+    if cfg.flat:
+        return flat_update(grads, state, params, lr, cfg)
+    grads = clip_by_global_norm(grads, cfg.clip_norm)
     t = (state.step + 1).astype(jnp.float32)
     leaf = lambda g, m, v, p: adamw_leaf(g.astype(jnp.float32), m, v, p, t, lr, cfg)
     out = jax.tree.map(leaf, grads, state.mu, state.nu, params)  # each leaf -> (p, m, v)

@@ -152,7 +152,7 @@ def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int) -> d
         n += 1
         op = next((o for o in (op, name, KERNEL_SUFFIX.sub(r".\1", name)) if o in sources), op)
         if op not in sources:
-            unnamed[f"{name[:80]} {sorted(stats)}"] += dur / 1e6 / steps
+            unnamed[f"{name[:80]} (hlo_op {str(stats.get('hlo_op', '-'))[:40]})"] += dur / 1e6 / steps
         back, path = scope_path(sources.get(op, ("?", ""))[1])
         part = next((s for s in path if s in parts), "other")
         kind = next((s for s in reversed(path) if s in kinds), "other")

@@ -40,15 +40,16 @@ def np_adamw(params, grads_seq, lr, b1, b2, eps, wd, clip, warmup, total, floor)
     return p
 
 
+@pytest.mark.parametrize("flat", [False, True])
 @pytest.mark.parametrize("use_jit", [False, True])
 @pytest.mark.parametrize("clip", [0.0, 0.5])
-def test_matches_closed_form(use_jit, clip):
+def test_matches_closed_form(use_jit, clip, flat):
     rng = np.random.default_rng(0)
     params = {"w": rng.normal(size=(3, 4)).astype(np.float32), "b": rng.normal(size=4).astype(np.float32),
               "k": rng.normal(size=(2, 2, 1, 3)).astype(np.float32)}
     grads = [{k: rng.normal(size=x.shape).astype(np.float32) for k, x in params.items()} for _ in range(5)]
     cfg = optim.AdamWConfig(lr=0.05, b1=0.8, b2=0.95, eps=1e-6, weight_decay=0.3, clip_norm=clip,
-                            warmup_steps=2, total_steps=5, min_lr_ratio=0.2)
+                            warmup_steps=2, total_steps=5, min_lr_ratio=0.2, flat=flat)
     update = jax.jit(optim.update, static_argnums=3) if use_jit else optim.update
     p = jax.tree.map(jnp.asarray, params)
     state = optim.init(p)
@@ -79,10 +80,11 @@ def test_clip_and_global_norm():
     assert jax.tree.all(jax.tree.map(lambda x, y: bool(jnp.all(x == y)), g, same))
 
 
-def test_decay_only_on_matrices():
+@pytest.mark.parametrize("flat", [False, True])
+def test_decay_only_on_matrices(flat):
     params = {"w": jnp.ones((2, 3)), "conv": jnp.ones((3, 3, 1, 2)), "b": jnp.ones(3), "s": jnp.ones(())}
     assert optim.decay_mask(params) == {"w": True, "conv": True, "b": False, "s": False}
-    cfg = optim.AdamWConfig(lr=0.1, weight_decay=0.5, clip_norm=0.0)
+    cfg = optim.AdamWConfig(lr=0.1, weight_decay=0.5, clip_norm=0.0, flat=flat)
     zeros = jax.tree.map(jnp.zeros_like, params)
     new, _ = optim.update(zeros, optim.init(params), params, cfg)  # zero grads: only decay acts
     np.testing.assert_allclose(new["w"], 1 - 0.1 * 0.5)

@@ -65,7 +65,7 @@ def test_by_scope_takes_the_outer_part_and_the_inner_kind():
                                "fwd other/other": 0.5}
     assert out["by_kernel_kind"] == {"fusion": 2.5, "gemm": 1.0, "conv": 0.5}
     assert out["kernels_per_step"] == 2 and abs(out["busy_fraction"] - 0.8) < 1e-9  # 8 of 10 ms
-    assert list(out["unmatched_top"]) == ["sm90_xmma_fprop_x ['hlo_op']"]
+    assert list(out["unmatched_top"]) == ["sm90_xmma_fprop_x (hlo_op zz)"]
 
 
 def test_train_step_ops_carry_the_model_scopes():
