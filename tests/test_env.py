@@ -86,6 +86,7 @@ def test_wrong_action_shape_raises(single_sys, state0):
         env.step(single_sys, state0, jnp.zeros(13))
 
 
+@pytest.mark.slow
 def test_nan_action_is_sanitised_and_flagged(single_sys, env_step, state0):
     a = state0.target.at[3].set(jnp.nan).at[20].set(jnp.inf)
     s = env_step(single_sys, state0, a)

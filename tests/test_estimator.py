@@ -43,6 +43,7 @@ def tiny(**kw):
     return act.preset("tiny", state_dim=S, image_hw=(16, 16), **kw)
 
 
+@pytest.mark.slow
 def test_estimator_reads_a_square_far_better_than_blind():
     images, state = squares(256, 0)
     held, held_state = squares(64, 1)
@@ -56,6 +57,7 @@ def test_estimator_reads_a_square_far_better_than_blind():
     assert res["steps"] == 300 and err < 0.35 * blind, (err, blind)
 
 
+@pytest.mark.slow
 def test_hidden_readout_reads_the_left_of_two_squares():
     """The x of the leftmost of two squares is a min over the grid: the hidden readout learns it, the linear
     one does not (four blocks are numbered so: act.ACTConfig.estimator_hidden)."""

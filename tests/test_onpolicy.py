@@ -52,6 +52,7 @@ def test_cut_strides_frames_and_lengths():
     np.testing.assert_array_equal(eps["pose"][0, :3, 0], [0, 2, 4])
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 def test_collected_frames_replay_through_the_env(tmp_path):
     """A written on-policy dataset: step 0 is the reset of episode i's key and condition, and replaying its

@@ -590,6 +590,7 @@ def test_best_checkpoint_by_success_survives_a_resume(tmp_path):
     assert not (tmp_path / policy.BEST).exists()
 
 
+@pytest.mark.slow
 def test_aux_state_loss_is_the_head_error_on_the_state_at_t():
     """aux_state_weight w: loss = the plain loss + w * mean |head(memory[0]) - state_t|, checked in NumPy."""
     cfg0 = act.preset("tiny", use_images=False, use_state=False, state_dim=5)
