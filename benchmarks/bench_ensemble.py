@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from ptejax import cli, ensemble as E
+from ptejax.util import cli
+from ptejax.pte import ensemble as E
 
 
 @jax.tree_util.register_dataclass

@@ -23,7 +23,9 @@ import numpy as np
 
 from mujoco import mjx
 
-from ptejax import cli, env, expert, io, rollout
+from ptejax.util import cli, io
+from ptejax.sim import env, expert
+from ptejax.closedloop import rollout
 
 
 def bench(sys: env.Sys, batch: int, steps: int, repeats: int) -> dict:

@@ -24,7 +24,8 @@ import jax.numpy as jnp
 from jax import lax
 from mujoco import mjx
 
-from ptejax import cli, env, render
+from ptejax.util import cli
+from ptejax.sim import env, render
 
 
 def parse_res(text: str) -> tuple[int, int]:

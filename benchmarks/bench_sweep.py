@@ -6,7 +6,7 @@
 The sweep is rollout.policy_episodes: ONE jitted program over (f, episode) lanes, sharded over the
 local devices. Baselines, one episode at a time in a Python loop:
   - "C simulator" (the honest one, how ACT's own evaluation runs): MuJoCo's C simulator on the CPU
-    with the pose controller in NumPy (ptejax.cpu_sim), the policy and ensembler called on the
+    with the pose controller in NumPy (ptejax.closedloop.cpu_sim), the policy and ensembler called on the
     device each step, the action brought back to the host. State policies only (no images rendered).
   - "MJX batch 1": the same loop, but the env is MJX with a batch of one on the device.
 Compile time is reported apart (the first call).
@@ -21,13 +21,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, cli, cpu_sim, distributed, env, executor, io, policy, rollout
+from ptejax.util import cli, distributed, io
+from ptejax.sim import env
+from ptejax.pte import executor
+from ptejax.policies import act, saved
+from ptejax.closedloop import cpu_sim, rollout
 
 
 def load(args):
     """(params, act_cfg, norm): a trained policy, or a random one of a preset."""
     if args.policy:
-        return policy.load(args.policy)
+        return saved.load(args.policy)
     sdim = env.EnvConfig(task=args.task).state_dim
     cfg = act.preset(args.preset, use_images=args.images, use_state=not args.images, state_dim=sdim)
     norm = {k: {"mean": jnp.zeros(d), "std": jnp.ones(d)} for k, d in (("pose", 26), ("state", sdim), ("action", 26))}

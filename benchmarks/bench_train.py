@@ -28,7 +28,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from ptejax import act, backbone, data, io, optim, profiling, train
+from ptejax.util import io, profiling
+from ptejax.nn import backbone, optim
+from ptejax.data import datasets
+from ptejax.policies import act
+from ptejax.training import train
 
 DATASHEET_BF16 = 989e12  # H100 SXM dense bf16 (NVIDIA datasheet; the H200 quotes the same): not a measurement
 
@@ -95,7 +99,7 @@ def lower(cfg, args, mesh, ds, one_step=False):
     """The Lowered program the row times (n steps a call), or with one_step the one-step program."""
     rep = train.replicated(mesh)
     state = jax.eval_shape(lambda: train.init_state(jax.random.PRNGKey(0), cfg))
-    dev_like = jax.eval_shape(lambda: data.to_device(ds))
+    dev_like = jax.eval_shape(lambda: datasets.to_device(ds))
     ocfg = optim.AdamWConfig(lr=1e-4, warmup_steps=10, total_steps=10_000, flat=args.flat_adamw)
     s_av, d_av, k_av = avals(state, rep), avals(dev_like, rep), avals(jax.eval_shape(lambda: jax.random.PRNGKey(0)), rep)
     statics = dict(cfg=cfg, ocfg=ocfg, batch_size=args.batch, mesh=mesh, aug_shift=0)
@@ -161,7 +165,7 @@ def timed(fn, *args, repeats=5) -> float:
 def breakdown(cfg, params, dev_ds, batch_size) -> dict:
     """ms of the step's parts on their own: on-device sampling (gathers), the loss, the loss and its gradient."""
     key = jax.random.PRNGKey(3)
-    sample = jax.jit(lambda k: data.sample(k, dev_ds, batch_size, cfg.chunk, cfg.n_obs))
+    sample = jax.jit(lambda k: datasets.sample(k, dev_ds, batch_size, cfg.chunk, cfg.n_obs))
     batch = sample(key)
     loss = lambda p, b: train.loss_fn(p, cfg, b, key)[0]
     return {"sample_ms": timed(sample, key), "loss_ms": timed(jax.jit(loss), params, batch),
@@ -202,9 +206,9 @@ def bench(args) -> dict:
     cfg = model_config(args)
     mesh = train.make_mesh(jax.devices()[:args.devices])
     rep = train.replicated(mesh)
-    eps, lengths, _ = data.synthetic(args.episodes, t_max=args.t_max, state_dim=cfg.state_dim,
+    eps, lengths, _ = datasets.synthetic(args.episodes, t_max=args.t_max, state_dim=cfg.state_dim,
                                      image_hw=cfg.image_hw if cfg.use_images else None)
-    ds = data.from_episodes(eps, lengths)
+    ds = datasets.from_episodes(eps, lengths)
     t0 = time.perf_counter()
     lowered = lower(cfg, args, mesh, ds)
     t1 = time.perf_counter()
@@ -225,7 +229,7 @@ def bench(args) -> dict:
                                 ("bytes accessed", "xla_gb_accessed_per_step_per_device", 1e9)):
             res[name] = (xla_cost(compiled, key) or xla_cost(one(), key) or float("nan")) / unit
         return res
-    dev_ds = data.to_device(ds, rep)
+    dev_ds = datasets.to_device(ds, rep)
     state = jax.device_put(train.init_state(jax.random.PRNGKey(0), cfg), rep)
     res["params"] = act.count_params(state.params)
     key = jax.device_put(jax.random.PRNGKey(2), rep)

@@ -23,7 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import cli, env, expert, io, profiling, rollout
+from ptejax.util import cli, io, profiling
+from ptejax.sim import env, expert
+from ptejax.closedloop import rollout
 
 @contextlib.contextmanager
 def newton_as_scan(iterations: int):

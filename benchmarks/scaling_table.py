@@ -52,7 +52,7 @@ def main(argv=None):
     rows = table(args.folder)
     if not rows:
         sys.exit(f"{args.folder}: no {{sweep,train}}_{{total,per}}_N.json files")
-    from ptejax import io
+    from ptejax.util import io
 
     io.write_csv(Path(args.out or Path(args.folder) / "scaling.csv"), rows)
     for r in rows:

@@ -1,4 +1,4 @@
-"""Collect scripted demonstrations in the batched env and write a ptejax dataset (ptejax/collect.py).
+"""Collect scripted demonstrations in the batched env and write a ptejax dataset (ptejax/closedloop/collect.py).
 
     python experiments/collect_demos.py --task single --episodes 1000 --out runs/demos_single
     python experiments/collect_demos.py --task single --episodes 64 --batch 16 --state-only --out /tmp/d
@@ -20,7 +20,9 @@ import time
 
 import numpy as np
 
-from ptejax import cli, collect, env, expert, starts
+from ptejax.util import cli
+from ptejax.sim import env, expert, starts
+from ptejax.closedloop import collect
 
 
 def parse_hw(s: str) -> tuple[int, int]:

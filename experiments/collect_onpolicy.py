@@ -3,7 +3,7 @@
     python experiments/collect_onpolicy.py --policy runs/estimator/policy --episodes 256 --out runs/onpolicy_0
     python experiments/collect_onpolicy.py --policy assets/policy --image-size 64x48 --episodes 256 --out runs/onpolicy_state
 
-What a camera state estimator meets when a policy acts on it (ptejax/onpolicy.py): pass the folders to
+What a camera state estimator meets when a policy acts on it (ptejax/training/onpolicy.py): pass the folders to
 train_estimator.py --data beside the demonstrations (DAgger for the estimator). Episode i: key
 fold_in(PRNGKey(seed), i), condition i % 4; each cut --tail steps after its first success.
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from ptejax import onpolicy
+from ptejax.training import onpolicy
 
 
 def main():

@@ -7,7 +7,7 @@
     python experiments/compare_speedups.py --methods pte:f=0 --policies runs/ds2/ckpt runs/ds3/ckpt --policy-methods pte:f=0 pte:f=5
     python experiments/compare_speedups.py --merge runs/a runs/b --out runs/ab  # runs split across processes, one table
 
-Settings are `METHOD:key=value,...` (ptejax/speedups.py): pte, grip_now, adaptive (ptejax/schedules.py),
+Settings are `METHOD:key=value,...` (ptejax/studies/speedups.py): pte, grip_now, adaptive (ptejax/pte/schedules.py),
 chunked, naive. All settings of one (policy, env) run as ONE program; every policy and env sees the
 same episode keys (those of sweep_f), so the rows are paired. Writes results.json (config + table),
 table.csv, episodes.csv, pareto.png (speed-up against success, 95 % intervals) and, with --videos,
@@ -23,7 +23,10 @@ from pathlib import Path
 
 import jax
 
-from ptejax import control, env, io, policy, speedups
+from ptejax.util import io
+from ptejax.sim import control, env
+from ptejax.policies import saved
+from ptejax.studies import speedups
 
 DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy"
 PRESETS = {  # adaptive parameters after small CPU runs (docs/speedups.md); rise = 1 unless given
@@ -65,7 +68,7 @@ def run_block(sys, pol, path, settings, args, tags) -> tuple[list, list, float]:
     """One (policy at `path`, env): its settings as one program -> (table rows, episode rows, wall s)."""
     params, act_cfg, norm = pol
     t0 = time.time()
-    out = speedups.run(sys, policy.spec(path, act_cfg), params, norm, settings, args.episodes,
+    out = speedups.run(sys, saved.spec(path, act_cfg), params, norm, settings, args.episodes,
                        args.seed, args.condition)
     wall = time.time() - t0
     print(f"{tags}: {len(settings)} settings x {args.episodes} episodes in {wall:.1f} s incl. compile")
@@ -119,16 +122,16 @@ def plot(table: list[dict], path: Path) -> None:
 
 def videos(table, blocks, args, outdir: Path) -> None:
     """The fastest successful setting of each method: its first successful episode."""
-    from ptejax import video
+    from ptejax.studies import video
     for r in speedups.fastest(table):
         sys, path, settings, eps = blocks[(r["policy"], r["control"])]
-        params, act_cfg, norm = policy.load(path)
+        params, act_cfg, norm = saved.load(path)
         s = next(s for s in settings if s.text == r["setting"])
         ep = next(e["episode"] for e in eps if e["setting"] == s.text and e["success"])
         name = f"{r['policy']}_{r['control']}_{s.text}".replace(":", "_").replace(",", "_").replace("=", "")
         video.policy_video_of(sys, params, act_cfg, norm, args.condition, 0, 0.05, args.seed,
                               outdir / f"{name[:120]}.mp4", episode=ep, lane=speedups.one_lane(s, act_cfg.chunk),
-                              label=f"{r['policy']} {r['control']} {s.text}", spec=policy.spec(path, act_cfg))
+                              label=f"{r['policy']} {r['control']} {s.text}", spec=saved.spec(path, act_cfg))
 
 
 def merge(p, runs: list[str], outdir: Path) -> None:
@@ -188,7 +191,7 @@ def main():
         if not Path(path).exists():
             p.error(f"policy {path}: no such file or folder")
         try:
-            policies[path] = policy.load(path)
+            policies[path] = saved.load(path)
         except ValueError as e:
             p.error(f"policy {path}: {e}")
     base = policies[args.policy]
@@ -217,7 +220,7 @@ def main():
         walls.append(wall)
         blocks[(tags["policy"], tags["control"])] = (sys, path, ss, eps)
         config = {**vars(args), "settings": [s.text for s in settings], "control_limits": repr(ctrl),
-                  "readers": {path: policy.reader(policy.spec(path, pol[1])) for path, pol in policies.items()},
+                  "readers": {path: saved.reader(saved.spec(path, pol[1])) for path, pol in policies.items()},
                   "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()), "wall_s": walls,
                   "reference": table[0]["setting"], "max_steps": jobs[0][0].cfg.max_steps,
                   "blocks_done": f"{i + 1} of {len(jobs)}"}  # written after each program: a cut job keeps its rows

@@ -5,11 +5,11 @@
         --precise-rate 1 --casual-rate 3 --quantile 0.3 --out runs/demos640_ent
 
 Uniform: every r-th frame, one faster episode per start frame 0..r-1 (so the frames are kept in
-number), actions relabelled to the command that ends each span (ptejax/downsample.py says why).
-Entropy-guided: the proxy policy's per-frame spread (ptejax/entropy.py) over z ~ N(0, I) samples
+number), actions relabelled to the command that ends each span (ptejax/data/downsample.py says why).
+Entropy-guided: the proxy policy's per-frame spread (ptejax/studies/entropy.py) over z ~ N(0, I) samples
 and the chunks that predict each frame; frames below the dataset's `--quantile` are precise (kept
 at --precise-rate, widened by --pad frames), the rest casual (--casual-rate). Writes the dataset
-(ptejax.data format, its manifest records the transform) and OUT/../NAME_entropy.csv with the
+(ptejax.data.datasets format, its manifest records the transform) and OUT/../NAME_entropy.csv with the
 per-frame spreads.
 """
 from __future__ import annotations
@@ -21,12 +21,15 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax import data, downsample, entropy, io, policy
+from ptejax.util import io
+from ptejax.data import datasets, downsample
+from ptejax.policies import saved
+from ptejax.studies import entropy
 
 
 def entropy_masks(ds, proxy: str, samples: int, quantile: float, pad: int, seed: int):
     """Per-episode precise masks, and the per-frame spreads (rows for a CSV)."""
-    params, cfg, norm = policy.load(proxy)
+    params, cfg, norm = saved.load(proxy)
     t_max = int(ds.lengths.max())
     key = jax.random.PRNGKey(seed)
     spreads, rows = [], []
@@ -66,8 +69,8 @@ def main():
     if not 0 < args.quantile < 1 or min(args.precise_rate, args.casual_rate, args.samples) < 1 or args.pad < 0:
         p.error("need 0 < --quantile < 1, rates and --samples >= 1, --pad >= 0")
     try:
-        ds = data.load(args.data)
-    except (FileNotFoundError, data.DatasetError) as e:
+        ds = datasets.load(args.data)
+    except (FileNotFoundError, datasets.DatasetError) as e:
         p.error(f"--data: {e}")
     t0 = time.time()
     config = {"source": args.data, "source_fingerprint": ds.fingerprint, "source_config": ds.manifest["config"],

@@ -6,7 +6,7 @@
 
 --episodes counts episodes per condition. --merge pools earlier runs (different --seed values give
 disjoint episodes) per task and condition. Rows report success (every block sorted), placed (every
-block set down in its box and still, ptejax.tasks) and their mean times.
+block set down in its box and still, ptejax.sim.tasks) and their mean times.
 """
 from __future__ import annotations
 
@@ -19,7 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import cli, env, expert, io, metrics, rollout
+from ptejax.util import cli, io
+from ptejax.sim import env, expert, metrics
+from ptejax.closedloop import rollout
 
 
 def evaluate(task: str, per_condition: int, seed: int, ecfg: expert.ExpertConfig | None = None,

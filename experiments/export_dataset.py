@@ -7,7 +7,7 @@ The output folder is built beside --out under a temporary name and renamed when 
 """
 import argparse
 
-from ptejax.interop import aloha, lerobot, mp4
+from ptejax.data.interop import aloha, lerobot, mp4
 
 
 def parse(argv=None):

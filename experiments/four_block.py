@@ -4,9 +4,9 @@
     python experiments/four_block.py --policy P --f 0 19 --sweep 13 16 22 --episodes 100 --batch 256
 
 Every (f, episode) lane is one closed-loop episode (observe -> ACT -> PTE ensembler -> physics) with
-the failure detectors of ptejax.metrics carried in the scan; the lanes run as fixed-size jitted,
+the failure detectors of ptejax.sim.metrics carried in the scan; the lanes run as fixed-size jitted,
 device-sharded batches (one compile). Episode e has condition e % 4 and key fold_in(seed, e) for
-every f, so the f values are compared on the same layouts. The demonstrator (ptejax.expert, the
+every f, so the f values are compared on the same layouts. The demonstrator (ptejax.sim.expert, the
 data's own ExpertConfig) runs the same number of episodes for its time and failure breakdown.
 Writes results.json (config, per-f table, demonstrator row, paper), table.csv, episodes.csv,
 four_block.png and one video per f of --video-f. On a CPU, without --full, it runs 2 episodes per f.
@@ -21,8 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import cli, env, expert, metrics, policy, rollout_metrics, starts, sweep, track
-from ptejax import four_block as fb
+from ptejax.util import cli
+from ptejax.sim import env, expert, metrics, starts
+from ptejax.policies import saved, track
+from ptejax.closedloop import rollout_metrics, sweep
+from ptejax.studies import four_block as fb
 
 
 def run_expert(episodes: int, seed: int, batch: int, mcfg: metrics.MetricsConfig,
@@ -59,10 +62,10 @@ def parse():
                    help="how the blocks are numbered at reset (random: the order before 2026-12-22)")
     p.add_argument("--hold", type=float, default=None, metavar="M",
                    help="a camera policy (state estimator + state policy): read each block whose estimate stays within M "
-                        "metres of its first one there (rollout.hold_still; 0: off; default: the policy's own, policy.hold)")
+                        "metres of its first one there (rollout.hold_still; 0: off; default: the policy's own, saved.hold)")
     p.add_argument("--track", action="store_true",
                    help="a camera policy: read each block where its estimator first saw it, or in the gripper holding it "
-                        "(ptejax/track.py; default: the policy's own, policy.tracking; --hold M turns it off)")
+                        "(ptejax/policies/track.py; default: the policy's own, saved.tracking; --hold M turns it off)")
     p.add_argument("--track-radius", type=float, default=None, metavar="R",
                    help="with --track: a closing gripper takes a block within R metres (default: track.TrackConfig's)")
     p.add_argument("--track-reread", type=float, default=None, metavar="M",
@@ -105,11 +108,11 @@ def main():
     fs, episodes, n_exp = sizes(args)
     batch = device_batch(args.batch, len(fs) * episodes)
     mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
-    loaded = policy.load(args.policy)
+    loaded = saved.load(args.policy)
     given = {"radius": args.track_radius, "reread": args.track_reread}
     tcfg = track.TrackConfig(**{k: v for k, v in given.items() if v is not None}) if args.track else "own"
-    spec = policy.spec(args.policy, loaded[1], args.hold, tcfg)
-    args.hold, args.track = spec.hold, policy.reader(spec)["track"]  # recorded in the config as used
+    spec = saved.spec(args.policy, loaded[1], args.hold, tcfg)
+    args.hold, args.track = spec.hold, saved.reader(spec)["track"]  # recorded in the config as used
     out, wall, sys_ = fb.run_policy(loaded, fs, episodes, args.m, args.seed, batch, mcfg, args.seconds,
                                    args.block_order, spec.hold, spec.track)
     print(f"{len(out['f'])} policy episodes x {sys_.cfg.max_steps} steps in {wall:.0f} s incl. compile "
@@ -129,7 +132,7 @@ def main():
     outdir = Path(args.out)
     fb.write(outdir, config, rows, demo, out, demo_out, sys_.cfg.ctrl_dt)
     for f in (fs[:2] if args.video_f is None else args.video_f):
-        from ptejax import video
+        from ptejax.studies import video
         video.policy_video(args.policy, "four", "all", f, args.m, args.seed, outdir / f"episode_f{f:02d}.mp4",
                            max_steps=sys_.cfg.max_steps, spec=spec)
     print(f"wrote {outdir}/results.json, table.csv, episodes.csv, four_block.png and the videos")

@@ -10,8 +10,8 @@ frame rate, missing features) is refused with one line saying what, never guesse
 """
 import argparse
 
-from ptejax import env
-from ptejax.interop import aloha, layout, lerobot
+from ptejax.sim import env
+from ptejax.data.interop import aloha, layout, lerobot
 
 
 def parse(argv=None):

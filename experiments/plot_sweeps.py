@@ -14,7 +14,7 @@ import argparse
 import csv
 from pathlib import Path
 
-from ptejax import io
+from ptejax.util import io
 
 
 def read(run: str, variant: str) -> list[dict]:

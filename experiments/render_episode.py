@@ -3,14 +3,16 @@
 Usage: python experiments/render_episode.py [--task four] [--condition 0] [--seed 0] [--res 320x240]
                                             [--chunk 50] [--tail 1.5] [--out runs/videos/expert_<task>.mp4]
 
-The scripted expert (ptejax.expert, the demonstrations' ExpertConfig.for_task) plans the episode at
-reset and acts open loop; ptejax.video runs it in jitted lax.scan chunks and writes the frames (layout
-and stopping rule in ptejax/video.py). Policy videos (sweep_f.py) use the same code path:
-ptejax.video.policy_video.
+The scripted expert (ptejax.sim.expert, the demonstrations' ExpertConfig.for_task) plans the episode at
+reset and acts open loop; ptejax.studies.video runs it in jitted lax.scan chunks and writes the frames (layout
+and stopping rule in ptejax/studies/video.py). Policy videos (sweep_f.py) use the same code path:
+ptejax.studies.video.policy_video.
 """
 import argparse
 
-from ptejax import cli, env, video
+from ptejax.util import cli
+from ptejax.sim import env
+from ptejax.studies import video
 
 
 def run(args) -> video.Written:

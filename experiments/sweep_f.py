@@ -18,7 +18,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax import cli, distributed, env, io, policy, rollout, sweep
+from ptejax.util import cli, distributed, io
+from ptejax.sim import env
+from ptejax.policies import saved
+from ptejax.closedloop import rollout, sweep
 
 DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy_camera"  # cameras + arm pose
 PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20: (2.418, 75)}
@@ -27,11 +30,11 @@ PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20
 def run(policy_path: str, fs: list[int], episodes: int, task: str, condition: str, m: float, seed: int,
         variants=("pte",)):
     """Run the whole sweep (variant x f x episode lanes) as one program; returns (per-episode arrays, wall s, sys)."""
-    params, act_cfg, norm = policy.load(policy_path)
+    params, act_cfg, norm = saved.load(policy_path)
     sys = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
     lay = sweep.layout(variants, fs, episodes)
     t0 = time.time()
-    out = rollout.policy_episodes(sys, policy.spec(policy_path, act_cfg), params, norm,
+    out = rollout.policy_episodes(sys, saved.spec(policy_path, act_cfg), params, norm,
                                   sweep.episode_keys(seed, lay["episode"]), sweep.conditions(lay["episode"], condition),
                                   sweep.lanes(lay, m), sys.cfg.max_steps)
     out = jax.tree.map(lambda x: np.asarray(x)[:lay["n"]], out)
@@ -105,7 +108,7 @@ def main():
     if not Path(args.policy).exists():
         p.error(f"--policy {args.policy}: no such file or folder")
     try:
-        _, act_cfg, _ = policy.load(args.policy)
+        _, act_cfg, _ = saved.load(args.policy)
         sweep.validate(args.f, args.m, args.episodes, act_cfg.chunk)
     except ValueError as e:
         p.error(str(e))
@@ -140,7 +143,7 @@ def main():
     io.write_csv(outdir / "episodes.csv", sweep.episode_rows(out))
     plot(rows, outdir / "sweep.png")
     if args.videos:
-        from ptejax import video
+        from ptejax.studies import video
         for f in args.f:
             video.policy_video(args.policy, args.task, args.condition, f, args.m, args.seed,
                                outdir / f"episode_f{f:02d}.mp4")

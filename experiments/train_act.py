@@ -32,7 +32,13 @@ from pathlib import Path
 
 import jax
 
-from ptejax import act, backbone, checkpoint, collect, data, distributed, env, evaluate, optim, train
+from ptejax.util import checkpoint, distributed
+from ptejax.sim import env
+from ptejax.nn import backbone, optim
+from ptejax.data import datasets
+from ptejax.policies import act
+from ptejax.closedloop import collect, evaluate
+from ptejax.training import train
 
 
 def parse(argv=None):
@@ -40,7 +46,7 @@ def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="dataset directory (with manifest.json)")
     p.add_argument("--collect", nargs=3, metavar=("TASK", "EPISODES", "SEED"), default=None,
-                   help="collect the dataset into --data first if it has none (ptejax/collect.py)")
+                   help="collect the dataset into --data first if it has none (ptejax/closedloop/collect.py)")
     p.add_argument("--collect-batch", type=int, default=256, help="episodes per jitted collection rollout")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--preset", default="base", choices=sorted(act.PRESETS))
@@ -125,7 +131,7 @@ def ensure_data(args):
     if args.collect is None:
         return
     task, episodes, seed = args.collect[0], int(args.collect[1]), int(args.collect[2])
-    if not (Path(args.data) / data.MANIFEST).exists():
+    if not (Path(args.data) / datasets.MANIFEST).exists():
         print(f"collecting {episodes} {task} demonstrations (seed {seed}) into {args.data}", flush=True)
     collect.ensure(args.data, task, episodes, seed, batch=min(args.collect_batch, episodes),
                    image_hw=None if args.use_images is False else collect.IMAGE_HW, progress=not args.no_progress)
@@ -161,7 +167,7 @@ def main(argv=None):
             raise ValueError(f"--max-seconds {args.max_seconds}: expected a positive number of seconds")
         ocfg, tcfg = run_configs(args)  # before any collection: a bad flag fails at once
         ensure_data(args)
-        manifest = data.read_manifest(args.data)
+        manifest = datasets.read_manifest(args.data)
         cfg = model_config(args, manifest)
         eval_fn = None
         if tcfg.eval_every:
@@ -170,7 +176,7 @@ def main(argv=None):
     except ValueError as e:
         parser.error(str(e))
     keys = ["pose", "state", "action"] + (["images"] if cfg.reads_images else [])
-    ds = data.load(args.data, keys=keys)
+    ds = datasets.load(args.data, keys=keys)
     shapes = jax.eval_shape(lambda: act.init(jax.random.PRNGKey(0), cfg))
     decay = [x.size for x in jax.tree.leaves(shapes) if optim.decays(x)]
     other = [x.size for x in jax.tree.leaves(shapes) if not optim.decays(x)]
@@ -193,7 +199,7 @@ def cli() -> int:
     except train.NonFiniteError as e:
         print(f"train_act: {e}", file=sys.stderr)
         return 1
-    except (checkpoint.CheckpointError, data.DatasetError, FileExistsError, FileNotFoundError, ValueError) as e:
+    except (checkpoint.CheckpointError, datasets.DatasetError, FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"train_act: error: {e}", file=sys.stderr)
         return 2
     return 0

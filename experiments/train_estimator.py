@@ -1,4 +1,4 @@
-"""Train the camera state estimator (ptejax/estimator.py) and put it in front of a state policy.
+"""Train the camera state estimator (ptejax/policies/estimator.py) and put it in front of a state policy.
 
     python experiments/train_estimator.py --data runs/demos_single --resets 4096 --steps 20000 \\
         --out runs/estimator --compose assets/policy
@@ -9,7 +9,7 @@ resets of the data's task: more layouts for one render each; --every K keeps eve
 episodes (block position in mm with the block still, as during the approach, and moved; yaw; colour
 and flags), and writes OUT/estimator.npz, OUT/errors.json, OUT/loss.csv, OUT/config.json. With
 --compose POLICY it also writes OUT/policy/ckpt.npz: that state policy reading the estimate instead of
-the simulator's state (policy.compose; --half stores float16), a camera policy that sweep_f.py runs.
+the simulator's state (saved.compose; --half stores float16), a camera policy that sweep_f.py runs.
 """
 from __future__ import annotations
 
@@ -20,7 +20,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax import act, cli, data, env, estimator, io, policy, probe
+from ptejax.util import cli, io
+from ptejax.sim import env
+from ptejax.data import datasets
+from ptejax.policies import act, estimator, saved, probe
 
 
 def parse(argv=None):
@@ -68,7 +71,7 @@ def parse(argv=None):
 
 def stride(path, every: int) -> int:
     """The load stride that leaves `path` at every `every`-th control step (a set recorded strided keeps its own)."""
-    recorded = int(data.read_manifest(Path(path))["config"].get("collector", {}).get("every", 1))
+    recorded = int(datasets.read_manifest(Path(path))["config"].get("collector", {}).get("every", 1))
     return max(1, every // recorded)
 
 
@@ -76,7 +79,7 @@ def main(argv=None):
     args, ecfg = parse(argv)
     t0 = time.time()
     deadline = None if args.max_seconds is None else t0 + args.max_seconds
-    *train_sets, ds = [data.load(d, keys=["state", "images"], every=stride(d, args.every)) for d in args.data]
+    *train_sets, ds = [datasets.load(d, keys=["state", "images"], every=stride(d, args.every)) for d in args.data]
     seeds = [o.manifest["config"]["collector"]["seed"] for o in train_sets + [ds]]
     # Datasets written before the env numbered blocks visually record no order: theirs was random.
     labels = estimator.label_order(o.manifest["config"].get("block_order", "random") for o in train_sets + [ds])
@@ -141,7 +144,7 @@ def main(argv=None):
           f"colour {100 * errs['colour_accuracy']:.0f} %, flags {[round(100 * a) for a in errs['flag_accuracy']]} %; "
           f"{res['steps']} steps, {t_done:.0f} s in all", flush=True)
     if args.compose:
-        policy.compose(args.compose, out / "estimator.npz", out / "policy" / "ckpt.npz", half=args.half)
+        saved.compose(args.compose, out / "estimator.npz", out / "policy" / "ckpt.npz", half=args.half)
         print(f"composed: {out / 'policy'} ({args.compose} reading the estimate)")
 
 

@@ -8,8 +8,8 @@ The paper (Sec. 4.5): blue 4-stud and purple 2-stud blocks went to the blue box,
 yellow-green odd-shaped blocks to the yellow box. Here each episode holds ONE object on the table,
 at a random four-block slot with a random yaw, in one of the four conditions in turn; the policy
 (trained on yellow and blue 2-stud blocks) runs closed loop and the box the object first settles
-in (env metrics, frozen at done) is counted, with the failure class (ptejax.metrics) otherwise.
---task four puts the object among three bricks instead, for a four-block policy (objects.among_bricks): the
+in (env metrics, frozen at done) is counted, with the failure class (ptejax.sim.metrics) otherwise.
+--task four puts the object among three bricks instead, for a four-block policy (unseen.among_bricks): the
 bricks two yellow and a blue in half the episodes, a yellow and two blue in the other half, so a policy that
 sorts by filling two of each colour sends the object to the box they leave (`leftover`, p_leftover), one that
 reads its colour sends it by its colour whatever the bricks (p_colour); bricks_wrong counts episodes with a
@@ -27,14 +27,18 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax import cli, env, executor, io, metrics, objects, policy, rollout, rollout_metrics, scene, sweep, tasks
+from ptejax.util import cli, io
+from ptejax.sim import env, metrics, unseen, scene, tasks
+from ptejax.pte import executor
+from ptejax.policies import saved
+from ptejax.closedloop import rollout, rollout_metrics, sweep
 
 def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
     """All episodes of one object, in fixed-size batches: host dict of per-episode arrays."""
     params, act_cfg, norm = loaded
-    shape, color, _ = objects.OBJECTS[name]
-    sys_ = objects.object_sys(cfg, shape, color)
-    spec = policy.spec(args.policy, act_cfg)
+    shape, color, _ = unseen.OBJECTS[name]
+    sys_ = unseen.object_sys(cfg, shape, color)
+    spec = saved.spec(args.policy, act_cfg)
     lanes = np.arange(len(args.f) * args.episodes_run)
     f_lane, ep = np.repeat(args.f, args.episodes_run), lanes % args.episodes_run
     keys = sweep.episode_keys(args.seed, ep)
@@ -48,10 +52,10 @@ def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
             sys_.cfg.max_steps, mcfg, starts=tuple(np.asarray(a)[e] for a in layout))))
     out = {k: np.concatenate([o[k] for o in outs])[:len(lanes)] for k in outs[0]}
     x0 = np.asarray(layout[0])[ep, 0, 0]
-    boxes = np.stack([objects.box_colour(out["box"][:, j], out["swapped"]) for j in range(out["box"].shape[1])], 1)
+    boxes = np.stack([unseen.box_colour(out["box"][:, j], out["swapped"]) for j in range(out["box"].shape[1])], 1)
     colours = np.where(out["block_color"] == tasks.BLUE, "blue", "yellow")  # (B, N) the design's, block 0's: the leftover
     return out | {"episode": ep, "f": f_lane, "object": np.full(len(lanes), name),  # f: out's is [arm, grip]
-                  "box_colour": boxes[:, 0], "x0": x0, "near_box": objects.near_box(out["box"][:, 0], x0),
+                  "box_colour": boxes[:, 0], "x0": x0, "near_box": unseen.near_box(out["box"][:, 0], x0),
                   "leftover": colours[:, 0] if args.task == "four" else np.full(len(lanes), "none"),
                   "bricks_wrong": ((boxes[:, 1:] != "none") & (boxes[:, 1:] != colours[:, 1:])).sum(1)}
 
@@ -59,7 +63,7 @@ def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
 def starts_of(args, n: int, half_z: float) -> tuple:
     """The episodes' block starts: the object alone (--layout), or among three bricks (--task four)."""
     key = jax.random.PRNGKey(args.seed + 1)
-    return objects.among_bricks(key, n, half_z) if args.task == "four" else objects.layouts(key, n, half_z, args.layout)
+    return unseen.among_bricks(key, n, half_z) if args.task == "four" else unseen.layouts(key, n, half_z, args.layout)
 
 
 def table(results: dict, fs: list[int]) -> list[dict]:
@@ -71,13 +75,13 @@ def table(results: dict, fs: list[int]) -> list[dict]:
     for name, out in results.items():
         for f in fs:
             sel = out["f"] == f
-            counts = {b: int((out["box_colour"][sel] == b).sum()) for b in objects.BOXES}
+            counts = {b: int((out["box_colour"][sel] == b).sum()) for b in unseen.BOXES}
             fails = metrics.counts(out["class"][sel & (out["box_colour"] == "none")])
             boxed, near = counts["yellow"] + counts["blue"], int(out["near_box"][sel].sum())
             left = int((sel & (out["box_colour"] == out["leftover"])).sum())
-            rows.append({"object": name, "colour": objects.OBJECTS[name][1], "studs": objects.OBJECTS[name][0].studs, "f": f,
+            rows.append({"object": name, "colour": unseen.OBJECTS[name][1], "studs": unseen.OBJECTS[name][0].studs, "f": f,
                          "episodes": int(sel.sum()), **{f"{b}_box": c for b, c in counts.items()},
-                         "paper_box": objects.OBJECTS[name][2],
+                         "paper_box": unseen.OBJECTS[name][2],
                          "p_colour": io.binomial_p(counts["yellow"], boxed) if boxed else None,
                          "near_box": near, "p_side": io.binomial_p(near, boxed) if boxed else None,
                          "leftover_box": left, "p_leftover": io.binomial_p(left, boxed) if boxed else None,
@@ -110,7 +114,7 @@ def plot(rows: list[dict], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(8, 4))
     names = [f"{r['object']}\n(paper: {r['paper_box']})" for r in rows]
     bottom = np.zeros(len(rows))
-    for b, colour in zip(objects.BOXES, ("gold", "royalblue", "lightgray")):
+    for b, colour in zip(unseen.BOXES, ("gold", "royalblue", "lightgray")):
         v = np.array([100 * r[f"{b}_box"] / max(r["episodes"], 1) for r in rows])
         ax.bar(names, v, bottom=bottom, color=colour, label=f"{b} box" if b != "none" else "neither box")
         bottom += v
@@ -122,14 +126,14 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def object_video(name: str, loaded, cfg: env.EnvConfig, args, out: Path) -> None:
-    """Episode 0 of one object at the first f, as an MP4 (ptejax.video's writer and policy step)."""
-    from ptejax import video
+    """Episode 0 of one object at the first f, as an MP4 (ptejax.studies.video's writer and policy step)."""
+    from ptejax.studies import video
     params, act_cfg, norm = loaded
-    shape, color, _ = objects.OBJECTS[name]
-    sys_ = objects.object_sys(cfg, shape, color)
+    shape, color, _ = unseen.OBJECTS[name]
+    sys_ = unseen.object_sys(cfg, shape, color)
     key = sweep.episode_keys(args.seed, [0])[0]
     start = tuple(a[0] for a in starts_of(args, 1, shape.half[2]))
-    spec = policy.spec(args.policy, act_cfg)
+    spec = saved.spec(args.policy, act_cfg)
     carry = jax.jit(lambda k, s: rollout.init(sys_, spec, k, 0, s))(key, start)
     aux = (params, norm, jax.tree.map(lambda x: x[0], executor.lanes([args.f[0]], args.m)))
     label = f"{name} | basic | PTE f={args.f[0]}"
@@ -141,7 +145,7 @@ def parse():
     """Command-line arguments."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", required=True, help="an image policy without state (train_act.py --images --no-state)")
-    p.add_argument("--objects", nargs="+", default=list(objects.OBJECTS), choices=list(objects.OBJECTS))
+    p.add_argument("--objects", nargs="+", default=list(unseen.OBJECTS), choices=list(unseen.OBJECTS))
     p.add_argument("--episodes", type=int, default=50, help="episodes per object and f")
     p.add_argument("--f", type=int, nargs="+", default=[0])
     p.add_argument("--m", type=float, default=0.05)
@@ -149,10 +153,10 @@ def parse():
     p.add_argument("--batch", type=int, default=256, help="lanes per jitted batch (a multiple of the device count)")
     p.add_argument("--task", default="single", choices=("single", "four"),
                    help="the scene: the object alone (a single-block policy), or among three bricks (a four-block policy)")
-    p.add_argument("--layout", default="four", choices=objects.LAYOUTS,
+    p.add_argument("--layout", default="four", choices=unseen.LAYOUTS,
                    help="with --task single, where the object starts: four-block slots (the paper's scene) or a single block's region")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--videos", type=int, default=len(objects.OBJECTS), help="videos of the first N objects (0: none)")
+    p.add_argument("--videos", type=int, default=len(unseen.OBJECTS), help="videos of the first N objects (0: none)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
     p.add_argument("--out", default="runs/unseen_objects")
     return p.parse_args()
@@ -179,7 +183,7 @@ def sizes(args) -> None:
 def write(outdir: Path, args, results: dict, rows: list[dict], walls: dict) -> None:
     """results.json, table.csv, episodes.csv and the plot."""
     spec = {k: {"shape": v[0], "colour": v[1], "rgba": scene.COLORS[v[1]], "paper_box": v[2]}
-            for k, v in objects.OBJECTS.items() if k in args.objects}
+            for k, v in unseen.OBJECTS.items() if k in args.objects}
     config = {**vars(args), "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()),
               "wall_s": walls, "objects_spec": spec}
     io.write_json(outdir / "results.json", {"config": config, "table": rows})
@@ -197,7 +201,7 @@ def write(outdir: Path, args, results: dict, rows: list[dict], walls: dict) -> N
 
 def main():
     args = parse()
-    loaded = policy.load(args.policy)
+    loaded = saved.load(args.policy)
     check_policy(args.policy, loaded[1])
     sizes(args)
     cfg = env.EnvConfig(task=args.task, **loaded[1].env_images, max_seconds=args.seconds)

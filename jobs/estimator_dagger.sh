@@ -18,7 +18,7 @@
 # STATE_CHUNK: the state policy's episodes a collection (seeds 99, 1099, ...; 640 take ~300 s on an H200).
 # OBATCH: on-policy episodes a batch (480 at once ran an H100 out of memory, a 29.9 GiB allocation; 160 take 70 s).
 # HIDDEN: the estimator readout's hidden units (0: linear). KEYPOINTS: K spatial-softmax keypoints an eye
-#   read instead of the flattened grid (0: the grid; ptejax/keypoints.py). POS_STD: one normalisation scale (m) for block positions.
+#   read instead of the flattened grid (0: the grid; ptejax/nn/keypoints.py). POS_STD: one normalisation scale (m) for block positions.
 # POSED: more resets with the arms posed at random about home (on four blocks, for untouched blocks with the arms
 #   elsewhere in view: 29 mm against 75 mm from plain resets alone, dev CPU); 0 by default, not yet run on a GPU.
 #   ONLY_DATA=1 stops once the demonstrations and the state policy's episodes are made (a call of their own).
@@ -83,7 +83,7 @@ if [ ! -f $R/est_0.npz ]; then
 fi
 for i in $(seq 0 $(( ITERS - 1 ))); do
   j=$(( i + 1 ))
-  [ -f $R/policy_$i/ckpt.npz ] || python -c "from ptejax import policy; policy.compose('$POLICY', '$R/est_$i.npz', '$R/policy_$i/ckpt.npz')"
+  [ -f $R/policy_$i/ckpt.npz ] || python -c "from ptejax.policies import saved; saved.compose('$POLICY', '$R/est_$i.npz', '$R/policy_$i/ckpt.npz')"
   [ $i -eq 0 ] && measure $R/policy_0 $R/all0_0
   onpolicy $R/policy_$i $ONPOLICY $(( 100 + i )) $R/onpolicy_$i
   [ -f $R/onpolicy_$i/manifest.json ] || { log "no on-policy frames of round $i: stop"; exit 1; }

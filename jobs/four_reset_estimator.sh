@@ -25,10 +25,10 @@ four() {  # four POLICY SEED OUT
   --resets $EVAL_RESETS --out $R/new_resets.json
 [ -f $R/estimator_f32.npz ] || { log "no estimator: stop"; exit 1; }
 [ -f $R/policy/ckpt.npz ] || python -c "
-from ptejax import estimator, policy, track
+from ptejax.policies import estimator, saved, track
 params, cfg, norm, meta = estimator.load('$R/estimator_f32.npz')
 estimator.save('$R/estimator.npz', params, cfg, norm, meta['report'], half=True)
-policy.compose('assets/policy_four_state', '$R/estimator_f32.npz', '$R/policy/ckpt.npz', half=True, tracking=track.TrackConfig())"
+saved.compose('assets/policy_four_state', '$R/estimator_f32.npz', '$R/policy/ckpt.npz', half=True, tracking=track.TrackConfig())"
 pack
 for s in $SEEDS; do four $R/policy $s $R/new_seed$s; done
 for s in $OLD_SEEDS; do four assets/policy_four_camera $s $R/old_seed$s; done

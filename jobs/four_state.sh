@@ -26,7 +26,7 @@ source jobs/lib.sh
 name() { echo ${1%%:*}; }
 flags() { [[ $1 == *:* ]] && echo ${1#*:} | tr , ' '; true; }
 ship() { local c=$R/$1/ckpt_best; [ -f $c/ckpt.npz ] || c=$R/$1/ckpt; [ -f $c/ckpt.npz ] && python -c \
-  "from ptejax import policy; policy.export('$c', '$OUT/four_state_$1.npz', half=True)" && log "exported $c"; }
+  "from ptejax.policies import saved; saved.export('$c', '$OUT/four_state_$1.npz', half=True)" && log "exported $c"; }
 
 [ -f $R/demos/manifest.json ] || run 240 python experiments/collect_demos.py --task four --episodes $DEMOS --batch $(( DEMOS < 1000 ? DEMOS : 1000 )) --state-only \
     --seed $DSEED --seconds $DEMO_S --out $R/demos

@@ -34,7 +34,7 @@ name() { echo ${1%%:*}; }
 flags() { [[ $1 == *:* ]] && echo ${1#*:} | tr , ' '; true; }
 best() { [ -f $R/$1/ckpt_best/ckpt.npz ] && echo $R/$1/ckpt_best || echo $R/$1/ckpt; }
 ship() { [ -f $(best $1)/ckpt.npz ] && python -c \
-  "from ptejax import policy; policy.export('$(best $1)', '$OUT/image_$1.npz', half=True)" && log "exported $1"
+  "from ptejax.policies import saved; saved.export('$(best $1)', '$OUT/image_$1.npz', half=True)" && log "exported $1"
   find $OUT -name 'image_*.npz' -size +15M -delete; true; }  # a base export (28 MB) cannot come back
 
 run $COLLECT_S python experiments/collect_demos.py --task $TASK --episodes $DEMOS --batch $DEMOS --seed $DSEED $SECONDS_ARG \

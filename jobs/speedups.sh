@@ -35,7 +35,7 @@ fit() {  # fit DATA RUN NAME: a brief state-only policy, exported params-only in
   [ -f $1/manifest.json ] || { log "no dataset $1: $3 not trained"; return; }
   run $(lim $(( TRAIN_S + 90 ))) $PY experiments/train_act.py --data $1 --out $2 --preset $PRESET --state-only \
       --steps $TRAIN_STEPS --batch 128 --lr 5e-4 --ckpt-every 1000 --log-every 100 --no-progress --max-seconds $TRAIN_S
-  [ -f $2/ckpt/ckpt.npz ] && $PY -c "from ptejax import policy; policy.export('$2/ckpt', '$OUT/policies/$3.npz')"; }
+  [ -f $2/ckpt/ckpt.npz ] && $PY -c "from ptejax.policies import saved; saved.export('$2/ckpt', '$OUT/policies/$3.npz')"; }
 trained() { for n in "$@"; do [ -f $OUT/policies/$n.npz ] && echo -n "$OUT/policies/$n.npz "; done; }
 lim() { echo $(( $1 * LIMIT_SCALE )); }
 

@@ -23,7 +23,7 @@ run $(( TRAIN_S + SLACK )) python experiments/train_act.py --data $R/demos --out
 best=$R/train/ckpt_best; [ -f $best/ckpt.npz ] || best=$R/train/ckpt
 [ -f $best/ckpt.npz ] || { log "no checkpoint: stop"; exit 1; }
 log "using $best"
-python -c "from ptejax import policy; policy.export('$best', '$OUT/state_single.npz')
+python -c "from ptejax.policies import saved; saved.export('$best', '$OUT/state_single.npz')
 policy.compose('$OUT/state_single.npz', 'assets/policy_camera/estimator.npz', '$R/composed/ckpt.npz')"
 run $(( 80 + SLACK )) python experiments/sweep_f.py --policy $R/composed --f 0 --episodes $ALL_EPISODES --condition all \
   --videos 0 --full --out $R/composed_all0

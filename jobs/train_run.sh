@@ -23,7 +23,7 @@ pack_run() {  # RUN as run.tgz (checkpoints only if each fits a returned file) a
   tar czf $OUT/run.tgz -C $(dirname $RUN) $(for f in $big; do echo --exclude=$(basename $RUN)/${f#$RUN/}; done) \
     $(basename $RUN) 2>/dev/null
   if [ -f $RUN/ckpt_best/ckpt.npz ]; then
-    python -c "from ptejax import policy; policy.export('$RUN/ckpt_best', '$R/best_f16.npz', half=True)" &&
+    python -c "from ptejax.policies import saved; saved.export('$RUN/ckpt_best', '$R/best_f16.npz', half=True)" &&
       split -b 15m -d $R/best_f16.npz $OUT/best_f16.npz.part
   fi
 }

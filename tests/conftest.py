@@ -20,20 +20,20 @@ import jax.numpy as jnp  # noqa: E402
 
 @pytest.fixture(scope="session")
 def single_sys():
-    from ptejax import env
+    from ptejax.sim import env
     return env.make(env.EnvConfig(task="single"))
 
 
 @pytest.fixture(scope="session")
 def four_sys():
-    from ptejax import env
+    from ptejax.sim import env
     return env.make(env.EnvConfig(task="four"))
 
 
 @pytest.fixture(scope="session")
 def reset():
     """One jitted env.reset (key and condition traced): eager MJX runs op by op and took minutes on CPU."""
-    from ptejax import env
+    from ptejax.sim import env
     return jax.jit(lambda sys, key, condition=None: env.reset(sys, key, None if condition is None else
                                                               jnp.int32(condition)))
 
@@ -41,36 +41,37 @@ def reset():
 @pytest.fixture(scope="session")
 def resets():
     """reset vmapped over keys: (sys, keys (B, 2), condition) -> B states; one compile per batch size."""
-    from ptejax import env
+    from ptejax.sim import env
     return jax.jit(jax.vmap(lambda sys, key, condition: env.reset(sys, key, condition), in_axes=(None, 0, None)))
 
 
 @pytest.fixture(scope="session")
 def set_blocks():
     """One jitted env.set_blocks (eager, its mjx.forward compiled op by op: ~2 min on CPU)."""
-    from ptejax import env
+    from ptejax.sim import env
     return jax.jit(env.set_blocks)
 
 
 @pytest.fixture(scope="session")
 def env_step():
     """One jitted env.step shared by every test (one compile per task)."""
-    from ptejax import env
+    from ptejax.sim import env
     return jax.jit(env.step)
 
 
 @pytest.fixture(scope="session")
 def shipped_policy():
     """The shipped state-only policy (params, act_cfg, norm): a trained policy whose episodes really move."""
-    from ptejax import policy
-    return policy.load(Path(__file__).resolve().parent.parent / "assets" / "policy")
+    from ptejax.policies import saved
+    return saved.load(Path(__file__).resolve().parent.parent / "assets" / "policy")
 
 
 @pytest.fixture(scope="session")
 def tiny_policy():
     """A random tiny state-only policy (params, act_cfg, norm) for the single-block env."""
     import jax.numpy as jnp
-    from ptejax import act, env
+    from ptejax.sim import env
+    from ptejax.policies import act
     cfg = act.preset("tiny", use_images=False, state_dim=env.EnvConfig().state_dim)
     norm = {k: {"mean": jnp.zeros(d), "std": jnp.ones(d)} for k, d in
             (("pose", 26), ("state", cfg.state_dim), ("action", 26))}

@@ -8,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import act, backbone, layers
+from ptejax.nn import backbone, layers
+from ptejax.policies import act
 
 S = 5
 APPLY = jax.jit(act.apply, static_argnums=1, static_argnames="train")  # one compile per signature
@@ -189,7 +190,7 @@ def np_attention(p, xq, xkv, h, mask=None):
 @pytest.mark.parametrize("impl", ["einsum", "xla"])
 def test_attention_matches_numpy(impl):
     """Both attention forms (ours, jax.nn.dot_product_attention's XLA one) against float64 NumPy, masked too."""
-    from ptejax import transformer
+    from ptejax.nn import transformer
     cfg = act.preset("tiny", attn_impl=impl)
     p = layers.materialize(jax.random.PRNGKey(0), transformer.attn_spec(cfg.d_model))
     p = {n: {"w": d["w"], "b": 0.1 * jax.random.normal(jax.random.PRNGKey(9 + i), d["b"].shape)}  # nonzero biases
@@ -256,7 +257,7 @@ def test_backbone_flops_match_the_traced_convolutions(name, bb):
 
 
 def test_state_dim_default_is_the_single_task_state():
-    from ptejax import env
+    from ptejax.sim import env
     assert act.ACTConfig().state_dim == env.EnvConfig(task="single").state_dim == 8
 
 
@@ -316,7 +317,8 @@ def test_block_tokens_project_each_block_and_the_rest():
 
 def test_fused_attention_is_a_gpu_default_and_loads_on_the_cpu(tiny, tmp_path):
     """The new bf16 step fuses attention on a GPU; a policy trained so loads here with XLA's form of it."""
-    from ptejax import checkpoint, policy
+    from ptejax.util import checkpoint
+    from ptejax.policies import saved
     assert act.runtime("new", True, fused_attention=True)["attn_impl"] == "cudnn"
     assert act.runtime("new", False, fused_attention=True)["attn_impl"] == "einsum"  # cuDNN's kernel is 16-bit
     assert act.runtime("new", True)["attn_impl"] == act.runtime("old", True).get("attn_impl", "einsum") == "einsum"
@@ -325,7 +327,7 @@ def test_fused_attention_is_a_gpu_default_and_loads_on_the_cpu(tiny, tmp_path):
     norm = {k: {"mean": np.zeros(n, np.float32), "std": np.ones(n, np.float32)}
             for k, n in (("pose", 26), ("state", S), ("action", 26))}
     checkpoint.save(tmp_path / "p.npz", {"params": params}, {"config": {"model": gpu.to_dict()}, "norm": norm})
-    p2, cfg, _ = policy.load(tmp_path / "p.npz")
+    p2, cfg, _ = saved.load(tmp_path / "p.npz")
     assert cfg == dataclasses.replace(gpu, attn_impl="xla")
     obs, _ = example(cfg)
     ref = APPLY(params, dataclasses.replace(gpu, attn_impl="einsum"), obs)[0]
@@ -333,7 +335,8 @@ def test_fused_attention_is_a_gpu_default_and_loads_on_the_cpu(tiny, tmp_path):
 
 
 def test_env_images_are_what_the_policy_reads():
-    from ptejax import env, rollout
+    from ptejax.sim import env
+    from ptejax.closedloop import rollout
     assert act.preset("small").env_images == {"image_hw": (48, 64), "image_supersample": 1}
     assert act.preset("tiny", use_images=False, image_supersample=2).env_images == {"image_hw": None,
                                                                                      "image_supersample": 1}

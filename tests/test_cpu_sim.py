@@ -4,7 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import cpu_sim, env
+from ptejax.sim import env
+from ptejax.closedloop import cpu_sim
 
 
 @pytest.fixture(scope="module")

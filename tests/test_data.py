@@ -7,17 +7,18 @@ import jax
 import numpy as np
 import pytest
 
-from ptejax import augment, data
+from ptejax.nn import augment
+from ptejax.data import datasets
 
 HW = (4, 5)  # per-eye image size for these tests
 
 
 def write(path, n_shards=2, images=True, state_dim=3):
     """A small dataset on disk; returns (manifest, the raw (episodes, lengths, seeds) per shard)."""
-    w = data.DatasetWriter(path, {"task": "test", "seed": np.int64(7)})
+    w = datasets.DatasetWriter(path, {"task": "test", "seed": np.int64(7)})
     raw = []
     for i in range(n_shards):
-        eps, lengths, seeds = data.synthetic(3, t_max=9, state_dim=state_dim,
+        eps, lengths, seeds = datasets.synthetic(3, t_max=9, state_dim=state_dim,
                                              image_hw=HW if images else None, seed=i, min_len=2)
         eps["qpos"] = np.random.default_rng(i).normal(size=(3, 9, 4)).astype(np.float32)
         w.add(eps, lengths, seeds)
@@ -27,7 +28,7 @@ def write(path, n_shards=2, images=True, state_dim=3):
 
 def test_round_trip_and_stats(tmp_path):
     m, raw = write(tmp_path / "ds")
-    ds = data.load(tmp_path / "ds")
+    ds = datasets.load(tmp_path / "ds")
     lengths = np.concatenate([r[1] for r in raw])
     assert m["n_episodes"] == 6 and m["n_steps"] == lengths.sum() == len(ds.arrays["pose"])
     np.testing.assert_array_equal(ds.lengths, lengths)
@@ -40,10 +41,10 @@ def test_round_trip_and_stats(tmp_path):
                                   eps1["action"][1, : len1[1]])
     valid = np.concatenate([r[0]["pose"][b, :n] for r in raw for b, n in enumerate(r[1])])
     np.testing.assert_allclose(ds.norm["pose"]["mean"], valid.mean(0), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(ds.norm["pose"]["std"], np.maximum(valid.std(0), data.STD_FLOOR),
+    np.testing.assert_allclose(ds.norm["pose"]["std"], np.maximum(valid.std(0), datasets.STD_FLOOR),
                                rtol=1e-4)
     assert ds.manifest["config"] == {"task": "test", "seed": 7}
-    sub = data.load(tmp_path / "ds", keys=["pose", "action"])
+    sub = datasets.load(tmp_path / "ds", keys=["pose", "action"])
     assert set(sub.arrays) == {"pose", "action"}
 
 
@@ -51,7 +52,7 @@ def test_stray_and_partial_files_are_ignored(tmp_path):
     write(tmp_path / "ds", n_shards=1)
     np.savez(tmp_path / "ds" / "shard_00009.npz", pose=np.zeros((1, 26)))  # not in the manifest
     (tmp_path / "ds" / ".shard_00001.npz.tmp-123").write_bytes(b"partial")
-    ds = data.load(tmp_path / "ds")
+    ds = datasets.load(tmp_path / "ds")
     assert len(ds.lengths) == 3
 
 
@@ -59,7 +60,7 @@ def test_no_temp_files_left_and_no_overwrite(tmp_path):
     write(tmp_path / "ds", n_shards=1)
     assert sorted(os.listdir(tmp_path / "ds")) == ["manifest.json", "shard_00000.npz"]
     with pytest.raises(FileExistsError, match="manifest.json"):
-        data.DatasetWriter(tmp_path / "ds", {})
+        datasets.DatasetWriter(tmp_path / "ds", {})
 
 
 def test_checksum_mismatch_names_the_file(tmp_path):
@@ -68,17 +69,17 @@ def test_checksum_mismatch_names_the_file(tmp_path):
     raw = bytearray(shard.read_bytes())
     raw[-100] ^= 0xFF
     shard.write_bytes(bytes(raw))
-    with pytest.raises(data.DatasetError, match=r"shard_00001\.npz: sha256"):
-        data.load(tmp_path / "ds")
+    with pytest.raises(datasets.DatasetError, match=r"shard_00001\.npz: sha256"):
+        datasets.load(tmp_path / "ds")
 
 
 def test_missing_shard_and_manifest(tmp_path):
     write(tmp_path / "ds")
     with pytest.raises(FileNotFoundError, match="no manifest"):
-        data.load(tmp_path / "nowhere")
+        datasets.load(tmp_path / "nowhere")
     (tmp_path / "ds" / "shard_00000.npz").unlink()
     with pytest.raises(FileNotFoundError, match=r"shard_00000\.npz: listed in the manifest but missing"):
-        data.load(tmp_path / "ds")
+        datasets.load(tmp_path / "ds")
 
 
 def test_manifest_mismatches(tmp_path):
@@ -88,27 +89,27 @@ def test_manifest_mismatches(tmp_path):
     bad = json.loads(path.read_text())
     bad["version"] = 99
     path.write_text(json.dumps(bad))
-    with pytest.raises(data.DatasetError, match="version 99, expected"):
-        data.load(tmp_path / "ds")
+    with pytest.raises(datasets.DatasetError, match="version 99, expected"):
+        datasets.load(tmp_path / "ds")
     bad = json.loads(json.dumps(good))
     bad["keys"]["state"]["shape"] = [5]
     path.write_text(json.dumps(bad))
-    with pytest.raises(data.DatasetError,
+    with pytest.raises(datasets.DatasetError,
                        match=r"shard_00000\.npz: 'state' is float32\[\d+, 3\], manifest says"):
-        data.load(tmp_path / "ds", verify=False)
+        datasets.load(tmp_path / "ds", verify=False)
     path.write_text(json.dumps(good))
-    with pytest.raises(data.DatasetError, match=r"keys \['nope'\] requested"):
-        data.load(tmp_path / "ds", keys=["pose", "nope"])
+    with pytest.raises(datasets.DatasetError, match=r"keys \['nope'\] requested"):
+        datasets.load(tmp_path / "ds", keys=["pose", "nope"])
 
 
 def test_writer_rejects_inconsistent_shards(tmp_path):
-    w = data.DatasetWriter(tmp_path / "ds", {})
-    eps, lengths, seeds = data.synthetic(2, t_max=5, state_dim=3)
+    w = datasets.DatasetWriter(tmp_path / "ds", {})
+    eps, lengths, seeds = datasets.synthetic(2, t_max=5, state_dim=3)
     w.add(eps, lengths, seeds)
-    eps2, lengths2, seeds2 = data.synthetic(2, t_max=5, state_dim=4)
-    with pytest.raises(data.DatasetError, match="differ from the first shard"):
+    eps2, lengths2, seeds2 = datasets.synthetic(2, t_max=5, state_dim=4)
+    with pytest.raises(datasets.DatasetError, match="differ from the first shard"):
         w.add(eps2, lengths2, seeds2)
-    with pytest.raises(data.DatasetError, match="missing keys"):
+    with pytest.raises(datasets.DatasetError, match="missing keys"):
         w.add({"pose": eps["pose"]}, lengths, seeds)
 
 
@@ -123,11 +124,11 @@ def np_sample(ds, idx, chunk):
 
 
 def test_sample_matches_reference():
-    eps, lengths, seeds = data.synthetic(5, t_max=12, state_dim=3, image_hw=HW, min_len=2)
-    ds = data.from_episodes(eps, lengths, seeds)
-    dev = data.to_device(ds)
+    eps, lengths, seeds = datasets.synthetic(5, t_max=12, state_dim=3, image_hw=HW, min_len=2)
+    ds = datasets.from_episodes(eps, lengths, seeds)
+    dev = datasets.to_device(ds)
     key = jax.random.PRNGKey(3)
-    batch = jax.jit(data.sample, static_argnums=(2, 3))(key, dev, 64, 7)
+    batch = jax.jit(datasets.sample, static_argnums=(2, 3))(key, dev, 64, 7)
     i = np.asarray(jax.random.randint(key, (64,), 0, len(ds.arrays["pose"])))  # the same draw
     nrm = lambda k, x: (x - ds.norm[k]["mean"]) / ds.norm[k]["std"]
     close = lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-5)
@@ -146,10 +147,10 @@ def test_sample_matches_reference():
 
 
 def test_normalize_round_trip():
-    eps, lengths, _ = data.synthetic(3, t_max=8, state_dim=3)
-    ds = data.from_episodes(eps, lengths)
+    eps, lengths, _ = datasets.synthetic(3, t_max=8, state_dim=3)
+    ds = datasets.from_episodes(eps, lengths)
     x = ds.arrays["action"][:5]
-    back = data.unnormalize(ds.norm, "action", data.normalize(ds.norm, "action", x))
+    back = datasets.unnormalize(ds.norm, "action", datasets.normalize(ds.norm, "action", x))
     np.testing.assert_allclose(back, x, rtol=1e-5, atol=1e-5)
 
 
@@ -161,8 +162,8 @@ def test_manifest_entry_outside_the_folder_is_refused(tmp_path, name):
     m = json.loads(path.read_text())
     m["shards"][0]["file"] = name
     path.write_text(json.dumps(m))
-    with pytest.raises(data.DatasetError, match=r"is not a plain file name in the dataset folder"):
-        data.load(tmp_path / "ds")
+    with pytest.raises(datasets.DatasetError, match=r"is not a plain file name in the dataset folder"):
+        datasets.load(tmp_path / "ds")
 
 
 def test_writer_removes_stale_temp_files(tmp_path):
@@ -206,15 +207,15 @@ def test_random_shift_keeps_the_eyes_apart():
 
 
 def test_load_every_keeps_every_kth_step_of_each_episode(tmp_path):
-    eps, lengths, seeds = data.synthetic(3, t_max=9, state_dim=4, seed=0, min_len=4)
-    w = data.DatasetWriter(tmp_path / "d", {"collector": {"seed": 0}})
+    eps, lengths, seeds = datasets.synthetic(3, t_max=9, state_dim=4, seed=0, min_len=4)
+    w = datasets.DatasetWriter(tmp_path / "d", {"collector": {"seed": 0}})
     w.add(eps, lengths, seeds)
     w.close()
-    full, strided = data.load(tmp_path / "d"), data.load(tmp_path / "d", every=3)
+    full, strided = datasets.load(tmp_path / "d"), datasets.load(tmp_path / "d", every=3)
     np.testing.assert_array_equal(strided.lengths, -(-full.lengths // 3))
     for e in range(3):  # episode e's steps 0, 3, 6, ... in order
         want = full.arrays["state"][full.starts[e]:full.starts[e] + full.lengths[e]:3]
         got = strided.arrays["state"][strided.starts[e]:strided.starts[e] + strided.lengths[e]]
         np.testing.assert_array_equal(got, want)
     with pytest.raises(ValueError, match="every=0"):
-        data.load(tmp_path / "d", every=0)
+        datasets.load(tmp_path / "d", every=0)

@@ -1,6 +1,6 @@
 """Several processes as one program, on the CPU: 2 processes x 2 devices against 1 process x 4 devices.
 
-The children run `python -m ptejax.distributed_check` (ptejax/distributed_check.py) under a local
+The children run `python -m ptejax.checks.distributed_check` (ptejax/checks/distributed_check.py) under a local
 coordinator on a free port; each writes what it holds after `distributed.gather`, so the tests see
 that every process has all lanes, and that they equal the one-process run's, value for value.
 """
@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ptejax import distributed, distributed_check
+from ptejax.util import distributed
+from ptejax.checks import distributed_check
 
 ROOT = Path(__file__).resolve().parent.parent
 TIMEOUT_S = 1800  # per launch: each process compiles the rollout itself, up to ~15 min on a loaded 2-core CPU
@@ -49,7 +50,7 @@ def test_one_process_helpers_are_the_plain_ones():
 
 
 def test_limit_devices_keeps_the_first_n():
-    code = "from ptejax import distributed; import jax; distributed.limit_devices(2); print(jax.devices())"
+    code = "from ptejax.util import distributed; import jax; distributed.limit_devices(2); print(jax.devices())"
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu",
            "PYTHONPATH": str(ROOT)}
     res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)

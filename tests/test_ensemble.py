@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ptejax import ensemble as E
+from ptejax.pte import ensemble as E
 
 K, D, T = 25, 26, 40  # the lead's chunk length and action size; T > k covers warm-up and steady state
 MS = (0.0, 0.05, 0.5, -0.2)

@@ -6,7 +6,7 @@ import pytest
 
 from mujoco import mjx
 
-from ptejax import control, env, judge, scene, starts
+from ptejax.sim import control, env, judge, scene, starts
 
 HOME_STEPS = 25  # 1.25 s: enough for a dropped block to settle
 
@@ -182,7 +182,7 @@ def test_solver_iterations_reach_the_model():
 def test_line_search_has_converged_at_the_scene_setting(single_sys, monkeypatch):
     """Every physics step of a demonstrator episode (approach, grasp, lift, carry) gives the same
     accelerations with the scene's 3 line-search iterations as with 30: fewer is only faster."""
-    from ptejax import rollout
+    from ptejax.closedloop import rollout
     assert single_sys.model.opt.ls_iterations == 3
     ref = env.make(env.EnvConfig(ls_iterations=30)).model
     worst, step = [], mjx.step
@@ -247,7 +247,7 @@ def test_random_actions_never_nan(single_sys):
 @pytest.fixture(scope="module")
 def demo(single_sys):
     """One default (teleoperator-like) demonstrator episode, 220 steps: (final state, records)."""
-    from ptejax import rollout
+    from ptejax.closedloop import rollout
     return rollout.expert_episodes(single_sys, jax.random.split(jax.random.PRNGKey(2), 1), jnp.zeros(1, jnp.int32), 220)
 
 

@@ -8,7 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import act, checkpoint, data, env, estimator, policy, rollout
+from ptejax.util import checkpoint
+from ptejax.sim import env
+from ptejax.data import datasets
+from ptejax.policies import act, estimator, saved
+from ptejax.closedloop import rollout
 
 S = 8  # the single-block state: pos (3), cos 2yaw, sin 2yaw, is_blue, swapped, lights off
 
@@ -99,16 +103,16 @@ def composed(tmp_path_factory, request):
     """A tiny state policy and a tiny estimator (random inits: exactness needs no training), composed; the
     estimator's readout linear, through hidden units, or of keypoints."""
     d = tmp_path_factory.mktemp("compose")
-    eps, lengths, seeds = data.synthetic(2, t_max=10, state_dim=S, image_hw=(16, 16), seed=0)
-    ds = data.from_episodes(eps, lengths, seeds)
+    eps, lengths, seeds = datasets.synthetic(2, t_max=10, state_dim=S, image_hw=(16, 16), seed=0)
+    ds = datasets.from_episodes(eps, lengths, seeds)
     pcfg = tiny(use_images=False)
     checkpoint.save(d / "state.npz", {"params": act.init(jax.random.PRNGKey(1), pcfg)},
-                    {"config": {"model": pcfg.to_dict()}, "norm": data.norm_to_json(ds.norm)})
+                    {"config": {"model": pcfg.to_dict()}, "norm": datasets.norm_to_json(ds.norm)})
     ecfg = tiny(**request.param)
     enorm = estimator.state_norm(np.random.default_rng(0).normal(2.0, 3.0, (50, S)))  # not the policy's
     eparams = jax.device_get(estimator.init(jax.random.PRNGKey(2), ecfg))
     estimator.save(d / "est.npz", eparams, ecfg, enorm, {"note": "random"})
-    cfg = policy.compose(d / "state.npz", d / "est.npz", d / "composed.npz")
+    cfg = saved.compose(d / "state.npz", d / "est.npz", d / "composed.npz")
     return d, ds, cfg, (eparams, ecfg, enorm)
 
 
@@ -116,8 +120,8 @@ def test_composed_policy_acts_on_the_estimate(composed):
     """The composed chunk equals the state policy's chunk given the estimator's (renormalised) reading."""
     d, ds, cfg, (eparams, ecfg, enorm) = composed
     assert cfg.state_from_images and cfg.reads_images and not cfg.reads_state and cfg.env_images["image_hw"] == (16, 16)
-    pc, ccfg, nc = policy.load(d / "composed.npz")
-    ps, scfg, ns = policy.load(d / "state.npz")
+    pc, ccfg, nc = saved.load(d / "composed.npz")
+    ps, scfg, ns = saved.load(d / "state.npz")
     obs = {k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "state", "images")}
     est = estimator.predict(eparams, ecfg, enorm, ds.arrays["images"][3:5])  # (2, S) raw
     want = act.infer(ps, scfg, ns, {"pose": obs["pose"], "state": jnp.asarray(est)})
@@ -130,8 +134,8 @@ def test_composed_policy_acts_on_the_estimate(composed):
 
 def test_composed_half_is_close(composed, tmp_path):
     d, ds, _, _ = composed
-    policy.compose(d / "state.npz", d / "est.npz", tmp_path / "half.npz", half=True)
-    (p32, c, n), (p16, _, _) = policy.load(d / "composed.npz"), policy.load(tmp_path / "half.npz")
+    saved.compose(d / "state.npz", d / "est.npz", tmp_path / "half.npz", half=True)
+    (p32, c, n), (p16, _, _) = saved.load(d / "composed.npz"), saved.load(tmp_path / "half.npz")
     obs = rollout.policy_obs({k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "images")}, c)
     a32, a16 = act.infer(p32, c, n, obs), act.infer(p16, c, n, obs)
     assert np.abs(np.asarray(a32) - np.asarray(a16)).max() < 2e-2 * (np.abs(np.asarray(a32)).max() + 1)
@@ -153,12 +157,12 @@ def test_estimator_half_export_reads_close(composed, tmp_path):
 def test_compose_refuses_misfits(composed, tmp_path):
     d, _, _, (eparams, ecfg, enorm) = composed
     with pytest.raises(checkpoint.CheckpointError, match="not a state policy"):
-        policy.compose(d / "composed.npz", d / "est.npz", tmp_path / "x.npz")  # already reads an estimate
+        saved.compose(d / "composed.npz", d / "est.npz", tmp_path / "x.npz")  # already reads an estimate
     other = dataclasses.replace(ecfg, state_dim=7)
     estimator.save(tmp_path / "est7.npz", jax.device_get(estimator.init(jax.random.PRNGKey(0), other)), other,
                    {"mean": np.zeros(7), "std": np.ones(7)})
     with pytest.raises(checkpoint.CheckpointError, match="state_dim: estimator 7, policy 8"):
-        policy.compose(d / "state.npz", tmp_path / "est7.npz", tmp_path / "x.npz")
+        saved.compose(d / "state.npz", tmp_path / "est7.npz", tmp_path / "x.npz")
     with pytest.raises(checkpoint.CheckpointError, match="not a state estimator"):
         estimator.load(d / "state.npz")
     with pytest.raises(ValueError, match="state_from_images=True needs use_state=True"):
@@ -277,7 +281,7 @@ def test_hold_still_reads_the_composed_policy_or_the_first_estimate(composed):
     """A hold of ~0 reads every step's estimate: the chunk equals the composed policy's own; a hold of 100 m
     reads each block where the first step's (t-1) estimate put it, the flags still from each step."""
     d, ds, _, _ = composed
-    params, cfg, norm = policy.load(d / "composed.npz")
+    params, cfg, norm = saved.load(d / "composed.npz")
     obs = rollout.policy_obs({k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "images")}, cfg)
     nan = jnp.full((1, env.BLOCK_FEATURES), jnp.nan)
     seen, first = rollout.hold_still(params, cfg, norm, obs, nan, 1e-9)
@@ -295,9 +299,9 @@ def test_hold_still_reads_the_composed_policy_or_the_first_estimate(composed):
 def test_tracked_reads_the_first_estimate_then_the_arms(composed):
     """The track reads both history steps of the first step as the estimator reads its images (denormalised), and
     a later step with other images as that first reading: blocks no gripper holds stay where first seen."""
-    from ptejax import track
+    from ptejax.policies import track
     d, ds, _, _ = composed
-    params, cfg, norm = policy.load(d / "composed.npz")
+    params, cfg, norm = saved.load(d / "composed.npz")
     frames = [rollout.policy_obs({k: jnp.asarray(ds.arrays[k][i]) for k in ("pose", "images")}, cfg) for i in (3, 4)]
     want = estimator.predict(*estimator.load(d / "est.npz")[:3], ds.arrays["images"][3:4])[0]  # (S,) raw
     n = (cfg.state_dim - 2) // env.BLOCK_FEATURES
@@ -315,33 +319,33 @@ def test_tracked_reads_the_first_estimate_then_the_arms(composed):
 
 def test_compose_records_its_hold(composed, tmp_path):
     d, _, _, _ = composed
-    policy.compose(d / "state.npz", d / "est.npz", tmp_path / "held.npz", hold=0.04)
-    assert policy.hold(tmp_path / "held.npz") == 0.04 and policy.hold(d / "composed.npz") == 0.0
-    assert policy.hold(d / "state.npz") == 0.0
+    saved.compose(d / "state.npz", d / "est.npz", tmp_path / "held.npz", hold=0.04)
+    assert saved.hold(tmp_path / "held.npz") == 0.04 and saved.hold(d / "composed.npz") == 0.0
+    assert saved.hold(d / "state.npz") == 0.0
     with pytest.raises(ValueError, match="hold=-1.0: expected a finite distance"):
-        policy.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=-1.0)
+        saved.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=-1.0)
     # the rollout spec every script builds from a saved policy reads as the policy was measured unless told
-    from ptejax import track
-    _, cfg, _ = policy.load(tmp_path / "held.npz")
-    assert policy.spec(tmp_path / "held.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, hold=0.04)
-    assert policy.spec(tmp_path / "held.npz", cfg, hold=0.0).hold == 0.0
+    from ptejax.policies import track
+    _, cfg, _ = saved.load(tmp_path / "held.npz")
+    assert saved.spec(tmp_path / "held.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, hold=0.04)
+    assert saved.spec(tmp_path / "held.npz", cfg, hold=0.0).hold == 0.0
     with pytest.raises(ValueError, match="hold=nan: expected a finite distance"):
-        policy.spec(tmp_path / "held.npz", cfg, hold=float("nan"))
+        saved.spec(tmp_path / "held.npz", cfg, hold=float("nan"))
     tcfg = track.TrackConfig(radius=0.05)
-    policy.compose(d / "state.npz", d / "est.npz", tmp_path / "tracked.npz", tracking=tcfg)
-    assert policy.tracking(tmp_path / "tracked.npz") == tcfg and policy.tracking(tmp_path / "held.npz") is None
-    assert policy.spec(tmp_path / "tracked.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, track=tcfg)
-    assert policy.spec(tmp_path / "tracked.npz", cfg, hold=0.06) == rollout.PolicySpec(act_cfg=cfg, hold=0.06)
-    assert policy.reader(policy.spec(tmp_path / "tracked.npz", cfg))["track"]["radius"] == 0.05
+    saved.compose(d / "state.npz", d / "est.npz", tmp_path / "tracked.npz", tracking=tcfg)
+    assert saved.tracking(tmp_path / "tracked.npz") == tcfg and saved.tracking(tmp_path / "held.npz") is None
+    assert saved.spec(tmp_path / "tracked.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, track=tcfg)
+    assert saved.spec(tmp_path / "tracked.npz", cfg, hold=0.06) == rollout.PolicySpec(act_cfg=cfg, hold=0.06)
+    assert saved.reader(saved.spec(tmp_path / "tracked.npz", cfg))["track"]["radius"] == 0.05
     with pytest.raises(ValueError, match="one or the other"):
-        policy.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=0.04, tracking=tcfg)
+        saved.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=0.04, tracking=tcfg)
     before = checkpoint.read(tmp_path / "held.npz")[0]
-    policy.set_reader(tmp_path / "held.npz", tracking=tcfg)  # the reader changes, the weights do not
-    assert policy.spec(tmp_path / "held.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, track=tcfg)
+    saved.set_reader(tmp_path / "held.npz", tracking=tcfg)  # the reader changes, the weights do not
+    assert saved.spec(tmp_path / "held.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, track=tcfg)
     after = checkpoint.read(tmp_path / "held.npz")[0]
     assert after.keys() == before.keys() and all(np.array_equal(after[k], before[k]) for k in before)
     with pytest.raises(checkpoint.CheckpointError, match="not a composed policy"):
-        policy.set_reader(d / "state.npz", hold=0.05)
+        saved.set_reader(d / "state.npz", hold=0.05)
 
 
 @pytest.mark.slow  # one rendered four-block reset compile
@@ -351,12 +355,12 @@ def test_shipped_four_block_camera_policy_reads_the_blocks_and_heads_for_the_fir
     predicts from that reading ends with a hand over block 0, as the state policy's does from the true state."""
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]
-    params, cfg, norm = policy.load(root / "assets" / "policy_four_camera")
-    from ptejax import track
-    assert cfg.state_from_images and cfg.state_dim == 26 and policy.hold(root / "assets" / "policy_four_camera") == 0.0
-    assert policy.tracking(root / "assets" / "policy_four_camera") == track.TrackConfig()
+    params, cfg, norm = saved.load(root / "assets" / "policy_four_camera")
+    from ptejax.policies import track
+    assert cfg.state_from_images and cfg.state_dim == 26 and saved.hold(root / "assets" / "policy_four_camera") == 0.0
+    assert saved.tracking(root / "assets" / "policy_four_camera") == track.TrackConfig()
     sys_ = env.make(env.EnvConfig(task="four", image_hw=cfg.image_hw))
-    spec = policy.spec(root / "assets" / "policy_four_camera", cfg)
+    spec = saved.spec(root / "assets" / "policy_four_camera", cfg)
 
     def start(key, cond):
         o = env.reset(sys_, key, cond).obs

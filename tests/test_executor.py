@@ -3,7 +3,7 @@ import jax
 import numpy as np
 import pytest
 
-from ptejax import ensemble, executor, schedules
+from ptejax.pte import ensemble, executor, schedules
 
 K, D, T = 25, 26, 60
 

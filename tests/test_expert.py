@@ -8,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import control, env, expert, metrics, rollout, rollout_metrics
+from ptejax.sim import control, env, expert, metrics
+from ptejax.closedloop import rollout, rollout_metrics
 
 
 @pytest.fixture(scope="module")

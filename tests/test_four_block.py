@@ -1,8 +1,9 @@
-"""ptejax.four_block's table on constructed episode records (no simulation), and its CSV round trip."""
+"""ptejax.studies.four_block's table on constructed episode records (no simulation), and its CSV round trip."""
 import numpy as np
 import pytest
 
-from ptejax import four_block, metrics
+from ptejax.sim import metrics
+from ptejax.studies import four_block
 
 
 def _out() -> dict:
@@ -65,7 +66,8 @@ def test_run_policy_lanes_carry_their_requested_f():
     """A tiny random policy's lanes on four blocks: one row per requested f, paired episodes and conditions."""
     import jax
     import jax.numpy as jnp
-    from ptejax import act, env
+    from ptejax.sim import env
+    from ptejax.policies import act
     cfg = act.preset("tiny", use_images=False, state_dim=env.EnvConfig(task="four").state_dim)
     norm = {k: {"mean": jnp.zeros(d), "std": jnp.ones(d)} for k, d in
             (("pose", 26), ("state", cfg.state_dim), ("action", 26))}

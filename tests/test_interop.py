@@ -10,8 +10,9 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
-from ptejax import control, data
-from ptejax.interop import aloha, layout, lerobot, mp4
+from ptejax.sim import control
+from ptejax.data import datasets
+from ptejax.data.interop import aloha, layout, lerobot, mp4
 
 HW = (16, 24)  # per-eye (H, W): even, as yuv420p needs
 FPS = 20
@@ -36,14 +37,14 @@ def frames(n, seed):
 
 def make_dataset(path, n=3, t_max=14, state_dim=8, images=True, config=None):
     """A small ptejax dataset on disk (synthetic poses, camera-like images, joint positions)."""
-    eps, lengths, seeds = data.synthetic(n, t_max=t_max, state_dim=state_dim, seed=3, min_len=5)
+    eps, lengths, seeds = datasets.synthetic(n, t_max=t_max, state_dim=state_dim, seed=3, min_len=5)
     if images:
         eps["images"] = np.stack([frames(t_max, b) for b in range(n)])
     eps["qpos"] = np.random.default_rng(0).normal(size=(n, t_max, 5)).astype(np.float32)
-    w = data.DatasetWriter(path, {"ctrl_hz": float(FPS)} if config is None else config)
+    w = datasets.DatasetWriter(path, {"ctrl_hz": float(FPS)} if config is None else config)
     w.add(eps, lengths, seeds)
     w.close()
-    return data.load(path)
+    return datasets.load(path)
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +56,7 @@ def exported(tmp_path_factory):
     return ds, root / "lr"
 
 
-def assert_same(a: data.Dataset, b: data.Dataset, image_tol=None):
+def assert_same(a: datasets.Dataset, b: datasets.Dataset, image_tol=None):
     """Same episodes and arrays (images exactly, or within the codec's loss)."""
     np.testing.assert_array_equal(a.lengths, b.lengths)
     np.testing.assert_array_equal(a.seeds, b.seeds)
@@ -98,7 +99,7 @@ def test_eyes_split_and_join():
 def test_lerobot_round_trip(exported, tmp_path):
     ds, lr = exported
     lerobot.import_(lr, tmp_path / "back", fps=FPS)
-    back = data.load(tmp_path / "back")
+    back = datasets.load(tmp_path / "back")
     assert_same(ds, back, image_tol=(MEAN_ERR, MAX_ERR))
     assert back.manifest["config"]["ctrl_hz"] == FPS and back.manifest["keys"] == ds.manifest["keys"]
 
@@ -202,12 +203,12 @@ def test_lerobot_timestamps_must_match_fps(exported, tmp_path):
 def test_lerobot_state_only_and_camera_map(exported, tmp_path):
     ds, lr = exported
     lerobot.import_(lr, tmp_path / "s", fps=FPS, images=False)
-    back = data.load(tmp_path / "s")
+    back = datasets.load(tmp_path / "s")
     assert "images" not in back.arrays
     np.testing.assert_array_equal(back.arrays["pose"], ds.arrays["pose"])
     swap = {"head_l": "head_r", "head_r": "head_l"}  # the head pair's eyes exchanged
     lerobot.import_(lr, tmp_path / "m", fps=FPS, camera_map=swap)
-    back = data.load(tmp_path / "m")
+    back = datasets.load(tmp_path / "m")
     w = HW[1]
     err = np.abs(back.arrays["images"][:, 0, :, :w].astype(int) - ds.arrays["images"][:, 0, :, w:])
     assert err.mean() < MEAN_ERR
@@ -220,7 +221,7 @@ def test_lerobot_without_images(tmp_path):
     table = pq.read_table(tmp_path / "lr/data/chunk-000/file-000.parquet")
     assert table.schema.field("observation.environment_state").type == pa.float32()  # shape [1]: a scalar
     lerobot.import_(tmp_path / "lr", tmp_path / "back", fps=FPS)
-    assert_same(ds, data.load(tmp_path / "back"))
+    assert_same(ds, datasets.load(tmp_path / "back"))
     assert oct((tmp_path / "back").stat().st_mode & 0o777) == oct((tmp_path / "src").stat().st_mode & 0o777)
 
 
@@ -240,7 +241,7 @@ def test_aloha_round_trip(tmp_path, pad):
         np.testing.assert_allclose(f["observations/qvel"][2], (ds.arrays["pose"][2] - ds.arrays["pose"][1]) * FPS,
                                    rtol=1e-5, atol=1e-5)
     aloha.import_(tmp_path / "h5", tmp_path / "back", fps=FPS)
-    assert_same(ds, data.load(tmp_path / "back"))
+    assert_same(ds, datasets.load(tmp_path / "back"))
 
 
 def act_episode(path, t=7, cams=("top", "angle", "cam_left_wrist", "cam_right_wrist", "extra_a", "extra_b"),
@@ -274,7 +275,7 @@ def test_act_layout_file_imports(tmp_path):
     (tmp_path / "act").mkdir()
     raw = [act_episode(tmp_path / "act" / f"episode_{i}.hdf5", t=7 + i, seed=i) for i in (0, 1, 2, 10)]
     aloha.import_(tmp_path / "act", tmp_path / "back", fps=FPS, source_fps=FPS, camera_map=ACT_CAMS)
-    ds = data.load(tmp_path / "back")
+    ds = datasets.load(tmp_path / "back")
     np.testing.assert_array_equal(ds.lengths, [7, 8, 9, 17])  # episode_10 after episode_2
     np.testing.assert_array_equal(ds.seeds, [0, 1, 2, 10])
     for e, arrays in enumerate(raw):

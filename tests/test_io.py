@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from ptejax import io
+from ptejax.util import io
 
 
 def test_wilson_matches_its_defining_inequality():

@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import act, keypoints
-from ptejax.layers import materialize
+from ptejax.nn import keypoints
+from ptejax.policies import act
+from ptejax.nn.layers import materialize
 
 
 def reference(p, grid):

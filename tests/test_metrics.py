@@ -1,11 +1,13 @@
-"""Failure classification (ptejax.metrics) on constructed states, and the rollouts that carry it."""
+"""Failure classification (ptejax.sim.metrics) on constructed states, and the rollouts that carry it."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import executor, env, metrics, rollout, rollout_metrics, scene, sweep
-from ptejax.metrics import CLASSES, NEVER
+from ptejax.sim import env, metrics, scene
+from ptejax.pte import executor
+from ptejax.closedloop import rollout, rollout_metrics, sweep
+from ptejax.sim.metrics import CLASSES, NEVER
 
 MCFG = metrics.MetricsConfig(stall_s=1.5, conflict_s=0.5)  # short, so that a 2.25 s scene shows them
 STEPS = 45

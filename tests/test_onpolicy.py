@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import onpolicy
+from ptejax.training import onpolicy
 
 
 def carry(t):
@@ -58,11 +58,12 @@ def test_collected_frames_replay_through_the_env(tmp_path):
     """A written on-policy dataset: step 0 is the reset of episode i's key and condition, and replaying its
     recorded actions through env.step from there gives its recorded states (the action of step t was taken on
     the observation of step t)."""
-    from ptejax import data, env
+    from ptejax.sim import env
+    from ptejax.data import datasets
     root = Path(__file__).resolve().parent.parent
     onpolicy.collect(tmp_path / "d", root / "assets" / "policy", episodes=4, seed=7, batch=4, image_hw=(16, 16),
                      seconds=0.5, progress=False)
-    ds = data.load(tmp_path / "d")
+    ds = datasets.load(tmp_path / "d")
     assert list(ds.lengths) == [10] * 4 and ds.manifest["config"]["collector"]["kind"] == "closed_loop"
     sys = env.make(env.EnvConfig(task="single", image_hw=(16, 16), max_seconds=0.5))
     reset, step = jax.jit(env.reset), jax.jit(env.step)

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import optim
+from ptejax.nn import optim
 
 
 def np_lr(step, lr, warmup, total, floor):

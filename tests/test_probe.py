@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from ptejax import probe
+from ptejax.policies import probe
 
 
 def squares(n, seed):
@@ -49,15 +49,18 @@ def test_a_saved_probe_starts_a_policy_backbone(tmp_path):
 
     import jax
 
-    from ptejax import act, checkpoint, data, train
+    from ptejax.util import checkpoint
+    from ptejax.data import datasets
+    from ptejax.policies import act
+    from ptejax.training import train
     images, xy = squares(64, 0)
     held, held_xy = squares(16, 1)
     res = probe.fit(jax.random.PRNGKey(0), probe.ProbeConfig(preset="tiny", cnn_channels=None, steps=20, batch=16),
                     images, xy, held, held_xy)
     probe.save(tmp_path / "probe.npz", res)
     cfg = act.preset("tiny", state_dim=7, image_hw=(16, 16))
-    eps, lengths, seeds = data.synthetic(2, t_max=10, state_dim=7, image_hw=(16, 16), seed=0)
-    ds = data.from_episodes(eps, lengths, seeds)
+    eps, lengths, seeds = datasets.synthetic(2, t_max=10, state_dim=7, image_hw=(16, 16), seed=0)
+    ds = datasets.from_episodes(eps, lengths, seeds)
     key = jax.random.PRNGKey(3)
     params, same_ds = train.start_params(key, cfg, ds, init_backbone=tmp_path / "probe.npz", log=lambda *_: None)
     fresh = act.init(key, cfg)
@@ -74,12 +77,12 @@ def test_a_saved_probe_starts_a_policy_backbone(tmp_path):
     err = np.linalg.norm(pred - held_xy, axis=1) * 1000.0
     np.testing.assert_allclose(err.mean(), res["held_mm"]["mean"], rtol=1e-4)
     # over demonstration frames: the block still for 3 of 5 steps, then moved 1 cm (two episodes)
-    eps, lengths, seeds = data.synthetic(2, t_max=5, state_dim=7, image_hw=(16, 16), seed=1)
+    eps, lengths, seeds = datasets.synthetic(2, t_max=5, state_dim=7, image_hw=(16, 16), seed=1)
     eps["images"] = held[:10].reshape(2, 5, *held.shape[1:])
     xy_t = np.repeat(held_xy[[0, 5]][:, None], 5, axis=1)  # (2, 5, 2) the block where episode 0's frame shows it
     xy_t[:, 3:] += 0.01
     eps["state"][..., :2] = xy_t
-    demo = probe.demo_errors(params_back, cfg_back, norm, data.from_episodes(eps, np.array([5, 5]), seeds))
+    demo = probe.demo_errors(params_back, cfg_back, norm, datasets.from_episodes(eps, np.array([5, 5]), seeds))
     assert (demo["all"]["frames"], demo["block_still"]["frames"], demo["block_moved"]["frames"],
             demo["at_first_step"]["frames"]) == (10, 6, 4, 2)
     want = np.linalg.norm(probe.predict(params_back, cfg_back, norm, held[:10]) - xy_t.reshape(10, 2), axis=1) * 1000
@@ -94,7 +97,8 @@ def test_shipped_probe_fits_the_small_camera_policy():
     """assets/probe_small starts a small 48 x 64 policy's backbone and is refused for another resolution."""
     from pathlib import Path
 
-    from ptejax import act, checkpoint
+    from ptejax.util import checkpoint
+    from ptejax.policies import act
     path = Path(__file__).resolve().parents[1] / "assets" / "probe_small" / "probe.npz"
     cfg = act.preset("small", state_dim=7, image_hw=(48, 64))
     params = probe.backbone_params(path, cfg)
@@ -109,7 +113,7 @@ def test_shipped_probe_fits_the_small_camera_policy():
 def test_resets_with_posed_arms_keep_the_labels_and_move_the_wrist_views():
     """probe.frames(arm_jitter=): the same blocks (labels), the arms elsewhere: the wrist pairs (cameras on the
     arms) change most, the head pair a little (the arms in it)."""
-    from ptejax import env
+    from ptejax.sim import env
     sys_ = env.make(env.EnvConfig(task="single", image_hw=(16, 16)))
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     im0, st0 = probe.frames(sys_, keys, batch=2)

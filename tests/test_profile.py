@@ -1,11 +1,11 @@
-"""ptejax.profiling's trace bookkeeping on constructed input (no trace, no simulation)."""
-from ptejax import profiling as profile_env
+"""ptejax.util.profiling's trace bookkeeping on constructed input (no trace, no simulation)."""
+from ptejax.util import profiling as profile_env
 
 HLO = """HloModule jit_f
 
 FileNames
 1 "/site-packages/mujoco/mjx/_src/solver.py"
-2 "/work/ptejax/control.py"
+2 "/work/ptejax/sim/control.py"
 
 FunctionNames
 1 "solve"
@@ -75,12 +75,15 @@ def test_train_step_ops_carry_the_model_scopes():
 
     import jax
 
-    from ptejax import act, data, optim, train
+    from ptejax.nn import optim
+    from ptejax.data import datasets
+    from ptejax.policies import act
+    from ptejax.training import train
     cfg = act.preset("tiny")
-    eps, lengths, _ = data.synthetic(2, t_max=30, state_dim=cfg.state_dim, image_hw=cfg.image_hw)
-    ds = data.from_episodes(eps, lengths)
+    eps, lengths, _ = datasets.synthetic(2, t_max=30, state_dim=cfg.state_dim, image_hw=cfg.image_hw)
+    ds = datasets.from_episodes(eps, lengths)
     state = jax.eval_shape(lambda: train.init_state(jax.random.PRNGKey(0), cfg))
-    lowered = train.jit_train_step.lower(state, data.to_device(ds), jax.random.PRNGKey(1), cfg=cfg,
+    lowered = train.jit_train_step.lower(state, datasets.to_device(ds), jax.random.PRNGKey(1), cfg=cfg,
                                          ocfg=optim.AdamWConfig(), batch_size=2, mesh=train.make_mesh(jax.devices()[:1]))
     hlo = lowered.as_text(dialect="hlo", debug_info=True)
     src = profile_env.hlo_sources(hlo)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from ptejax import render, scene
+from ptejax.sim import render, scene
 
 H, W = 144, 192  # per eye: a 6 cm block spans ~6 px from the head camera
 RCFG = render.RenderConfig(height=H, width=W, depth=True)

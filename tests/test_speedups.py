@@ -6,7 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import data, downsample, ensemble, entropy, executor, schedules, speedups
+from ptejax.data import datasets, downsample
+from ptejax.pte import ensemble, executor, schedules
+from ptejax.studies import entropy, speedups
 
 K, D = 25, 26
 X_R, GRIP_R = 0, 12  # right arm: TCP x, grip channel
@@ -22,7 +24,7 @@ def approach(n_steps, v, t_grip):
 
 
 def reference_offsets(chunks, fmin, fmax, margin, hold, rise, vlim=None):
-    """The GRIP (and SPEED) rule of ptejax.schedules, step by step in NumPy."""
+    """The GRIP (and SPEED) rule of ptejax.pte.schedules, step by step in NumPy."""
     since, f_prev, out = schedules.FAR, 0, []
     for c in chunks:
         moved = np.abs(c[:, GRIP_R] - c[0, GRIP_R]) > 0.1
@@ -154,12 +156,12 @@ def test_mask_rates_keep_precise_frames():
 def test_transform_writes_a_loadable_dataset(tmp_path):
     eps = [constructed(10), constructed(7)]
     padded = {k: np.stack([np.concatenate([e[k], np.repeat(e[k][-1:], 10 - len(e[k]), 0)]) for e in eps]) for k in eps[0]}
-    ds = data.from_episodes(padded, [10, 7], seeds=[5, 6])
+    ds = datasets.from_episodes(padded, [10, 7], seeds=[5, 6])
     out, lengths, seeds = downsample.transform(ds, lambda i, a: downsample.uniform_rates(len(a["action"]), 2), (0, 1))
     np.testing.assert_array_equal(lengths, [5, 5, 4, 3])
     np.testing.assert_array_equal(seeds, [5, 5, 6, 6])
     downsample.write(tmp_path / "ds", out, lengths, seeds, {"transform": "x2"})
-    back = data.load(tmp_path / "ds")
+    back = datasets.load(tmp_path / "ds")
     np.testing.assert_array_equal(back.arrays["pose"][:, 0], [0, 2, 4, 6, 8, 1, 3, 5, 7, 9, 0, 2, 4, 6, 1, 3, 5])
     np.testing.assert_array_equal(back.arrays["action"][:5, 0], [101, 103, 105, 107, 109])
 

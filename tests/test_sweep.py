@@ -13,7 +13,8 @@ import jax
 import numpy as np
 import pytest
 
-from ptejax import ensemble, executor, rollout, sweep
+from ptejax.pte import ensemble, executor
+from ptejax.closedloop import rollout, sweep
 
 STEPS = 40  # 2 s: the arms reach for the block, at different speeds for f = 0 and f = 10
 FS = [0, 0, 10, 10]
@@ -22,9 +23,12 @@ FS = [0, 0, 10, 10]
 SCRIPT = textwrap.dedent("""
     import json, sys
     import jax, numpy as np
-    from ptejax import env, executor, policy, rollout, sweep
+    from ptejax.sim import env
+    from ptejax.pte import executor
+    from ptejax.policies import saved
+    from ptejax.closedloop import rollout, sweep
     FS, STEPS, CALLS = FS_, STEPS_, int(sys.argv[1])
-    params, cfg, norm = policy.load("assets/policy")
+    params, cfg, norm = saved.load("assets/policy")
     sys_ = env.make(env.EnvConfig(task="single"))
     n = 4 * len(FS)  # 16 lanes: each f of FS on 4 episodes
     keys, fs = sweep.episode_keys(1, range(n)), np.tile(FS, 4)
@@ -152,7 +156,7 @@ def test_non_finite_action_is_reported():
 
 
 def test_perceive_shifts_only_the_block_positions():
-    from ptejax import act
+    from ptejax.policies import act
     cfg = act.preset("tiny", use_images=False, state_dim=14)
     state = np.arange(2 * 6 + 2, dtype=np.float32)  # two blocks of (pos, cos, sin, is_blue), two flags
     bias = np.array([[0.1, 0.2, 0.3], [-1.0, -2.0, -3.0]], np.float32)

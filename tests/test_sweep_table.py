@@ -1,10 +1,12 @@
-"""ptejax.sweep's lane layout and Table 1 rows on constructed outcomes, and strict JSON results."""
+"""ptejax.closedloop.sweep's lane layout and Table 1 rows on constructed outcomes, and strict JSON results."""
 import json
 
 import numpy as np
 import pytest
 
-from ptejax import env, io, sweep
+from ptejax.util import io
+from ptejax.sim import env
+from ptejax.closedloop import sweep
 
 
 def test_layout_is_variant_then_f_then_episode_and_padded():

@@ -1,10 +1,10 @@
-"""The task's rules (ptejax.tasks) on constructed poses, against NumPy brute force and hand-made histories."""
+"""The task's rules (ptejax.sim.tasks) on constructed poses, against NumPy brute force and hand-made histories."""
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import env, scene, tasks
-from ptejax.tasks import FAILURE
+from ptejax.sim import env, scene, tasks
+from ptejax.sim.tasks import FAILURE
 
 RULES = tasks.Rules()
 HALF_Z = scene.TWO_STUD.half[2]

@@ -1,7 +1,7 @@
-"""ptejax.grasp_trace's per-episode summary on a constructed trace."""
+"""ptejax.studies.grasp_trace's per-episode summary on a constructed trace."""
 import numpy as np
 
-from ptejax import grasp_trace as trace_grasp
+from ptejax.studies import grasp_trace as trace_grasp
 
 
 def _trace(close_at: int, lift: bool, T: int = 20) -> dict:

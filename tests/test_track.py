@@ -1,9 +1,10 @@
-"""The look-once tracker (ptejax/track.py) on constructed grasps: what a block is read as, step by step."""
+"""The look-once tracker (ptejax/policies/track.py) on constructed grasps: what a block is read as, step by step."""
 import numpy as np
 import jax.numpy as jnp
 import pytest
 
-from ptejax import control, track
+from ptejax.sim import control
+from ptejax.policies import track
 
 CFG = track.TrackConfig()
 REST = 0.012

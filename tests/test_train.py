@@ -18,7 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import act, checkpoint, data, optim, policy, runlog, train
+from ptejax.util import checkpoint, runlog
+from ptejax.nn import optim
+from ptejax.data import datasets
+from ptejax.policies import act, saved
+from ptejax.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = act.preset("tiny", state_dim=7, image_hw=(16, 16), **act.runtime("new", bf16=False))
@@ -38,12 +42,12 @@ def fit(ds, out, **kw):
 def dataset(tmp_path_factory):
     """A small on-disk dataset with images at the tiny preset's resolution."""
     path = tmp_path_factory.mktemp("data") / "ds"
-    w = data.DatasetWriter(path, {"task": "synthetic"})
+    w = datasets.DatasetWriter(path, {"task": "synthetic"})
     for i in range(2):
-        eps, lengths, seeds = data.synthetic(6, t_max=40, state_dim=7, image_hw=(16, 16), seed=i)
+        eps, lengths, seeds = datasets.synthetic(6, t_max=40, state_dim=7, image_hw=(16, 16), seed=i)
         w.add(eps, lengths, seeds)
     w.close()
-    return data.load(path)
+    return datasets.load(path)
 
 
 @pytest.fixture(scope="module")
@@ -69,11 +73,11 @@ def test_loss_falls_and_outputs(full_run):
     loss = np.array([r["loss"] for r in rows])
     assert l1[-20:].mean() < 0.6 * l1[:10].mean(), (l1[:10].mean(), l1[-20:].mean())
     assert loss[-20:].mean() < 0.6 * loss[:10].mean()
-    assert (out / "loss.png").stat().st_size > 1000 and (out / policy.CKPT).exists()
+    assert (out / "loss.png").stat().st_size > 1000 and (out / saved.CKPT).exists()
     meta = json.loads((out / "config.json").read_text())
     assert meta["config"]["model"]["state_dim"] == 7 and meta["config"]["model"]["image_hw"] == [16, 16]
     assert calls == [75, 150] and [r["step"] for r in runlog.read_rows(out / "eval.csv")] == [75, 150]
-    assert not (out / policy.BEST).exists()  # the hook reports no "success"
+    assert not (out / saved.BEST).exists()  # the hook reports no "success"
     assert int(state.opt.step) == 150
 
 
@@ -108,8 +112,8 @@ def test_resume_refuses_another_config(dataset, full_run):
 def first_reads(dataset, start=5):
     """(step s >= start, an action index) such that step s's batch reads that action and no earlier step did."""
     k_train = jax.random.split(jax.random.PRNGKey(TCFG.seed))[1]  # as train.fit derives it
-    dev = data.to_device(dataset)
-    seen = lambda s: np.unique(np.asarray(data.sample_indices(  # step s's key is fold_in(k_train, s - 1)
+    dev = datasets.to_device(dataset)
+    seen = lambda s: np.unique(np.asarray(datasets.sample_indices(  # step s's key is fold_in(k_train, s - 1)
         jax.random.split(jax.random.fold_in(k_train, s - 1))[0], dev, TCFG.batch, CFG.chunk, CFG.n_obs)[1]))
     before = np.unique(np.concatenate([seen(s) for s in range(1, start)]))
     for s in range(start, 100):
@@ -129,7 +133,7 @@ def test_non_finite_loss_stops_keeping_the_last_finite_checkpoint(dataset, tmp_p
     with pytest.raises(train.NonFiniteError, match=rf"at step {s}: stopped; .*ckpt\.npz holds the last finite"):
         fit(bad, tmp_path / "nan", ckpt_every=2, log_every=1)
     like = jax.eval_shape(lambda: train.init_state(jax.random.PRNGKey(0), CFG))
-    back, meta = checkpoint.restore(tmp_path / "nan" / policy.CKPT, {"params": like.params, "opt": like.opt})
+    back, meta = checkpoint.restore(tmp_path / "nan" / saved.CKPT, {"params": like.params, "opt": like.opt})
     assert meta["step"] == (s - 1) // 2 * 2 and all(np.isfinite(x).all() for x in jax.tree.leaves(back))
     rows = runlog.read_rows(tmp_path / "nan" / "loss.csv")
     assert len(rows) == s and np.isnan(rows[-1]["loss"]) and np.isfinite(rows[-2]["loss"])
@@ -138,18 +142,18 @@ def test_non_finite_loss_stops_keeping_the_last_finite_checkpoint(dataset, tmp_p
 @pytest.mark.slow
 def test_policy_load_and_export(full_run, tmp_path):
     out, state, _ = full_run
-    params, cfg, norm = policy.load(out)
+    params, cfg, norm = saved.load(out)
     assert cfg == CFG
     for x, y in zip(jax.tree.leaves(state.params), jax.tree.leaves(params)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert set(norm) == {"pose", "state", "action"} and norm["action"]["std"].shape == (26,)
-    policy.export(out, tmp_path / "policy.npz")
-    p2, cfg2, _ = policy.load(tmp_path / "policy.npz")
-    assert cfg2 == cfg and (tmp_path / "policy.npz").stat().st_size < (out / policy.CKPT).stat().st_size / 2
+    saved.export(out, tmp_path / "saved.npz")
+    p2, cfg2, _ = saved.load(tmp_path / "saved.npz")
+    assert cfg2 == cfg and (tmp_path / "saved.npz").stat().st_size < (out / saved.CKPT).stat().st_size / 2
     for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(p2)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    policy.export(out, tmp_path / "half.npz", half=True)  # float16 on disk, float32 loaded
-    p3, cfg3, _ = policy.load(tmp_path / "half.npz")
+    saved.export(out, tmp_path / "half.npz", half=True)  # float16 on disk, float32 loaded
+    p3, cfg3, _ = saved.load(tmp_path / "half.npz")
     assert cfg3 == cfg
     for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(p3)):
         assert y.dtype == x.dtype
@@ -158,7 +162,7 @@ def test_policy_load_and_export(full_run, tmp_path):
 
 @pytest.mark.parametrize("name", ["policy", "policy_grasp_pause"])
 def test_shipped_policies_still_load(name):
-    params, cfg, norm = policy.load(ROOT / "assets" / name)
+    params, cfg, norm = saved.load(ROOT / "assets" / name)
     assert cfg.d_model == 128 and not cfg.use_images and cfg.state_dim == 8
     assert (cfg.matmul_dtype, cfg.act_dtype, cfg.conv_impl, cfg.fuse_qkv) == ("float32", "float32", "lax", False)
     assert act.count_params(params) > 5e5 and norm["state"]["mean"].shape == (8,)
@@ -171,7 +175,7 @@ def test_checkpoint_errors(tmp_path):
     tree = {"params": {"w": np.ones((7, 32), np.float32)}}
     checkpoint.save(tmp_path / "c.npz", tree, {"step": 1})
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
-        policy.load(tmp_path / "nothing")
+        saved.load(tmp_path / "nothing")
     bad = tmp_path / "bad.npz"
     bad.write_bytes((tmp_path / "c.npz").read_bytes()[:200])  # truncated mid-write
     with pytest.raises(checkpoint.CheckpointError, match=r"bad\.npz: unreadable or corrupt"):
@@ -180,7 +184,7 @@ def test_checkpoint_errors(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match=r"params/w: stored float32\[7, 32\], expected float32\[9, 32\]"):
         checkpoint.restore(tmp_path / "c.npz", like)
     with pytest.raises(checkpoint.CheckpointError, match=r"c\.npz: bad model config metadata"):
-        policy.load(tmp_path / "c.npz")  # a checkpoint, but no model config
+        saved.load(tmp_path / "c.npz")  # a checkpoint, but no model config
 
 
 def crafted(path, meta_bytes: bytes, **arrays):
@@ -202,7 +206,7 @@ def test_crafted_metadata_raises_checkpoint_error(tmp_path, meta, match):
     with pytest.raises(checkpoint.CheckpointError, match=r"x\.npz: " + match):
         checkpoint.read(path)
     with pytest.raises(checkpoint.CheckpointError):
-        policy.load(path)
+        saved.load(path)
 
 
 def test_not_a_checkpoint_at_all(tmp_path):
@@ -234,7 +238,8 @@ def test_checkpoint_round_trip_is_exact_and_cleans_stale_temp_files(tmp_path):
 
 SIGTERM_SCRIPT = textwrap.dedent("""
     import os, signal, sys, time
-    from ptejax import io, train
+    from ptejax.util import io
+    from ptejax.training import train
     def write(f):
         f.write(b"half a checkpoint")
         f.flush()
@@ -284,18 +289,21 @@ def test_cli_refuses_bad_flags_in_one_line(tmp_path, flags, match):
 
 DP_SCRIPT = textwrap.dedent("""
     import json, jax, numpy as np
-    from ptejax import act, data, optim, train
+    from ptejax.nn import optim
+    from ptejax.data import datasets
+    from ptejax.policies import act
+    from ptejax.training import train
     assert len(jax.devices()) == 4
     cfg = act.preset("tiny", state_dim=7, use_images=False)  # state-only: half the compile time
-    eps, lengths, _ = data.synthetic(6, t_max=30, state_dim=7)
-    ds = data.from_episodes(eps, lengths)
+    eps, lengths, _ = datasets.synthetic(6, t_max=30, state_dim=7)
+    ds = datasets.from_episodes(eps, lengths)
     host = jax.device_get(train.init_state(jax.random.PRNGKey(0), cfg))
     ocfg = optim.AdamWConfig(lr=1e-3)
     out = {}
     for n in (1, 4):
         mesh = train.make_mesh(jax.devices()[:n])
         rep = train.replicated(mesh)
-        state, dev = jax.device_put(host, rep), data.to_device(ds, rep)
+        state, dev = jax.device_put(host, rep), datasets.to_device(ds, rep)
         step = train.jit_train_step.lower(state, dev, jax.random.PRNGKey(1), cfg=cfg, ocfg=ocfg,
                                           batch_size=16, mesh=mesh).compile()
         text = step.as_text()
@@ -333,12 +341,12 @@ def test_heldout_l1_trained_beats_untrained(full_run, tmp_path):
     """tools/heldout_l1.py: the trained tiny policy's open-loop chunk error is well below an untrained one's."""
     out, _, _ = full_run
     ds_dir = tmp_path / "held"
-    w = data.DatasetWriter(ds_dir, {"task": "synthetic"})
-    eps, lengths, seeds = data.synthetic(6, t_max=40, state_dim=7, image_hw=(16, 16), seed=0)
+    w = datasets.DatasetWriter(ds_dir, {"task": "synthetic"})
+    eps, lengths, seeds = datasets.synthetic(6, t_max=40, state_dim=7, image_hw=(16, 16), seed=0)
     eps["state"][..., :3] += 0.005 * np.arange(40)[None, :, None]  # the block drifts: t = 0 differs from t = 2
     w.add(eps, lengths, seeds)
     w.close()
-    policy.export(out, tmp_path / "trained.npz")
+    saved.export(out, tmp_path / "trained.npz")
     flat, meta = checkpoint.read(tmp_path / "trained.npz")
     meta = {k: v for k, v in meta.items() if k not in checkpoint.OWN_KEYS}
     checkpoint.save(tmp_path / "untrained.npz", {"params": act.init(jax.random.PRNGKey(5), CFG)}, meta)
@@ -356,13 +364,13 @@ def test_heldout_l1_trained_beats_untrained(full_run, tmp_path):
     assert trained["chunk"]["position_mm"] < untrained["chunk"]["position_mm"]
     # the auxiliary head's block-position error: a zero head reads every block at the policy's mean state
     seeing = dataclasses.replace(CFG, aux_state_weight=1.0)
-    zero = {**policy.load(tmp_path / "trained.npz")[0], "aux_state_head": {"w": np.zeros((CFG.d_model, CFG.state_dim), np.float32),
+    zero = {**saved.load(tmp_path / "trained.npz")[0], "aux_state_head": {"w": np.zeros((CFG.d_model, CFG.state_dim), np.float32),
                                                                             "b": np.zeros(CFG.state_dim, np.float32)}}
-    norm = policy.load(tmp_path / "trained.npz")[2]
+    norm = saved.load(tmp_path / "trained.npz")[2]
     checkpoint.save(tmp_path / "zero_head.npz", {"params": zero},
                     {**meta, "config": {**meta["config"], "model": seeing.to_dict()}})
     aux = run(tmp_path / "zero_head.npz", "--batches", "8", "--batch", "64")["aux_block_position_mm"]
-    held = data.load(ds_dir)
+    held = datasets.load(ds_dir)
     mean = np.asarray(norm["state"]["mean"])[:3]
     ref = 1000 * np.linalg.norm(held.arrays["state"][:, :3] - mean, axis=1).mean()  # every step, each equally likely
     assert aux["examples"] == 512 and abs(aux["mean"] - ref) < 0.1 * ref, (aux, ref)
@@ -380,32 +388,32 @@ def test_heldout_l1_trained_beats_untrained(full_run, tmp_path):
 def test_warm_start_continues_from_a_policy(full_run, dataset, tmp_path):
     """init_from: step-0 params are the policy's; the loss starts where it ended; a misfit is refused."""
     out, state, _ = full_run
-    policy.export(out, tmp_path / "policy.npz")
-    warm = fit(dataset, tmp_path / "warm", init_from=tmp_path / "policy.npz", stop_at=10)
+    saved.export(out, tmp_path / "saved.npz")
+    warm = fit(dataset, tmp_path / "warm", init_from=tmp_path / "saved.npz", stop_at=10)
     first_full = runlog.read_rows(out / "loss.csv")[0]["l1"]
     first_warm = runlog.read_rows(tmp_path / "warm" / "loss.csv")[0]["l1"]
     assert first_warm < 0.5 * first_full
     assert int(warm.opt.step) == 10
-    params, cfg, _ = policy.load(out)
+    params, cfg, _ = saved.load(out)
     with pytest.raises(checkpoint.CheckpointError, match="d_model"):
-        policy.warm_start(tmp_path / "policy.npz", dataclasses.replace(cfg, d_model=48))
-    p, _ = policy.warm_start(tmp_path / "policy.npz", cfg)  # runtime fields (dtype, conv) may differ
-    _ = policy.warm_start(tmp_path / "policy.npz", dataclasses.replace(cfg, **act.runtime("old", bf16=True)))
+        saved.warm_start(tmp_path / "saved.npz", dataclasses.replace(cfg, d_model=48))
+    p, _ = saved.warm_start(tmp_path / "saved.npz", cfg)  # runtime fields (dtype, conv) may differ
+    _ = saved.warm_start(tmp_path / "saved.npz", dataclasses.replace(cfg, **act.runtime("old", bf16=True)))
     for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(p)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     with pytest.raises(checkpoint.CheckpointError, match="state_dim"):  # a state input of another size
-        policy.warm_start(tmp_path / "policy.npz", dataclasses.replace(cfg, state_dim=9))
+        saved.warm_start(tmp_path / "saved.npz", dataclasses.replace(cfg, state_dim=9))
     blind = dataclasses.replace(cfg, use_state=False)  # no state input: its size has no weights
-    meta = checkpoint.read(tmp_path / "policy.npz")[1]
+    meta = checkpoint.read(tmp_path / "saved.npz")[1]
     meta = {k: v for k, v in meta.items() if k not in checkpoint.OWN_KEYS}
     meta["config"]["model"] = blind.to_dict()
     checkpoint.save(tmp_path / "blind.npz", {"params": act.init(jax.random.PRNGKey(1), blind)}, meta)
-    policy.warm_start(tmp_path / "blind.npz", dataclasses.replace(blind, state_dim=21))
-    eps, lengths, seeds = data.synthetic(4, t_max=40, state_dim=11, image_hw=(16, 16), seed=7)  # another task's state
-    other = data.from_episodes(eps, lengths, seeds)
+    saved.warm_start(tmp_path / "blind.npz", dataclasses.replace(blind, state_dim=21))
+    eps, lengths, seeds = datasets.synthetic(4, t_max=40, state_dim=11, image_hw=(16, 16), seed=7)  # another task's state
+    other = datasets.from_episodes(eps, lengths, seeds)
     seeing = dataclasses.replace(blind, state_dim=11, aux_state_weight=0.5)  # + the auxiliary state head
-    p, _ = policy.warm_start(tmp_path / "blind.npz", seeing)
-    assert p["aux_state_head"]["w"].shape == (cfg.d_model, 11) and "aux_state_head" not in policy.load(tmp_path / "blind.npz")[0]
+    p, _ = saved.warm_start(tmp_path / "blind.npz", seeing)
+    assert p["aux_state_head"]["w"].shape == (cfg.d_model, 11) and "aux_state_head" not in saved.load(tmp_path / "blind.npz")[0]
     moved = fit(other, tmp_path / "moved", cfg=seeing, init_from=tmp_path / "blind.npz", stop_at=2)
     row = runlog.read_rows(tmp_path / "moved" / "loss.csv")[-1]
     assert int(moved.opt.step) == 2 and np.isfinite(row["loss"]) and row["aux"] > 0
@@ -417,9 +425,9 @@ def test_warm_start_continues_from_a_policy(full_run, dataset, tmp_path):
 
 def batch_of(cfg, n=4, seed=0):
     """A sampled training batch of n examples for cfg (synthetic data)."""
-    eps, lengths, seeds = data.synthetic(4, t_max=30, state_dim=cfg.state_dim,
+    eps, lengths, seeds = datasets.synthetic(4, t_max=30, state_dim=cfg.state_dim,
                                          image_hw=cfg.image_hw if cfg.use_images else None, seed=seed)
-    return data.sample(jax.random.PRNGKey(seed), data.to_device(data.from_episodes(eps, lengths, seeds)),
+    return datasets.sample(jax.random.PRNGKey(seed), datasets.to_device(datasets.from_episodes(eps, lengths, seeds)),
                        n, cfg.chunk, cfg.n_obs)
 
 
@@ -447,10 +455,10 @@ def test_new_step_gives_the_old_loss_and_gradients():
 def matmul_dtypes(cfg) -> collections.Counter:
     """Counts of (op, lhs dtype, rhs dtype) over the dot_generals and convolutions of the lowered train step."""
     import re
-    ds = data.from_episodes(*data.synthetic(2, t_max=30, state_dim=7, image_hw=(16, 16))[:2])
+    ds = datasets.from_episodes(*datasets.synthetic(2, t_max=30, state_dim=7, image_hw=(16, 16))[:2])
     mesh = train.make_mesh()
     state = jax.eval_shape(lambda: train.init_state(jax.random.PRNGKey(0), cfg))
-    text = train.jit_train_step.lower(state, jax.eval_shape(lambda: data.to_device(ds)), jax.random.PRNGKey(1),
+    text = train.jit_train_step.lower(state, jax.eval_shape(lambda: datasets.to_device(ds)), jax.random.PRNGKey(1),
                                       cfg=cfg, ocfg=OCFG, batch_size=4, mesh=mesh).as_text()
     pat = r"stablehlo\.(dot_general|convolution)[^\n]*?:\s*\(tensor<(?:\d+x)*(\w+)>, tensor<(?:\d+x)*(\w+)>\)"
     return collections.Counter(re.findall(pat, text))
@@ -471,8 +479,8 @@ def test_new_bf16_step_runs_the_backward_matmuls_in_bf16():
 def test_scanned_steps_equal_single_steps(tmp_path):
     """steps_per_call=4 (one lax.scan per call) follows the one-step run: same keys, same updates."""
     cfg = act.preset("tiny", state_dim=7, use_images=False)
-    eps, lengths, seeds = data.synthetic(6, t_max=40, state_dim=7)
-    ds = data.from_episodes(eps, lengths, seeds)
+    eps, lengths, seeds = datasets.synthetic(6, t_max=40, state_dim=7)
+    ds = datasets.from_episodes(eps, lengths, seeds)
     runs = {n: fit(ds, tmp_path / f"n{n}", cfg=cfg, steps_per_call=n, steps=8, log_every=4, ckpt_every=4)
             for n in (1, 4)}
     for x, y in zip(jax.tree.leaves(runs[1]), jax.tree.leaves(runs[4])):
@@ -490,18 +498,18 @@ def test_scanned_steps_equal_single_steps(tmp_path):
 @pytest.mark.slow
 def test_eval_hook_closed_loop_writes_eval_csv_and_keeps_the_best(tmp_path):
     """A tiny state policy, 4 short closed-loop episodes every 2 steps: eval.csv, ckpt_best, the plot."""
-    from ptejax import evaluate
+    from ptejax.closedloop import evaluate
 
     cfg = act.preset("tiny", state_dim=8, use_images=False)  # task single's state
-    eps, lengths, seeds = data.synthetic(4, t_max=30, state_dim=8)
-    ds = data.from_episodes(eps, lengths, seeds)
+    eps, lengths, seeds = datasets.synthetic(4, t_max=30, state_dim=8)
+    ds = datasets.from_episodes(eps, lengths, seeds)
     eval_fn = evaluate.make_eval_fn("single", cfg, episodes=4, seed=0, max_seconds=0.25)
     fit(ds, tmp_path / "run", cfg=cfg, stop_at=4, log_every=2, ckpt_every=2, eval_every=2, eval_fn=eval_fn)
     rows = runlog.read_rows(tmp_path / "run" / "eval.csv")
     assert [r["step"] for r in rows] == [2, 4] and all(r["episodes"] == 4 for r in rows)
     assert all(0 <= r["success_lo"] <= r["success"] <= r["success_hi"] <= 1 for r in rows)
-    params, best_cfg, _ = policy.load(tmp_path / "run" / policy.BEST)
-    meta = checkpoint.read(tmp_path / "run" / policy.BEST)[1]
+    params, best_cfg, _ = saved.load(tmp_path / "run" / saved.BEST)
+    meta = checkpoint.read(tmp_path / "run" / saved.BEST)[1]
     assert best_cfg == cfg and meta["step"] == 4 and meta["eval"]["episodes"] == 4  # ties keep the later step
     assert (tmp_path / "run" / "loss.png").stat().st_size > 1000
     with pytest.raises(ValueError, match="multiple of 4"):
@@ -514,17 +522,17 @@ def test_collected_data_regenerates_bit_exactly(tmp_path):
     """collect.ensure: a missing dataset is collected, a present one reused, a deleted one regenerated identically."""
     import shutil
 
-    from ptejax import collect
+    from ptejax.closedloop import collect
 
     kw = dict(batch=4, image_hw=None, seconds=12.0, progress=False)
     first = collect.ensure(tmp_path / "d", "single", 4, 3, **kw)
-    ds1 = data.load(tmp_path / "d")
+    ds1 = datasets.load(tmp_path / "d")
     assert first["n_episodes"] >= 1 and collect.ensure(tmp_path / "d", "single", 4, 3, **kw) == first
     with pytest.raises(ValueError, match="holds another collection"):
         collect.ensure(tmp_path / "d", "single", 4, 4, **kw)
     shutil.rmtree(tmp_path / "d")
     collect.ensure(tmp_path / "d", "single", 4, 3, **kw)
-    ds2 = data.load(tmp_path / "d")
+    ds2 = datasets.load(tmp_path / "d")
     assert ds2.fingerprint == ds1.fingerprint  # so a resumed run accepts it (train.restore_state checks this)
 
 
@@ -581,13 +589,13 @@ def test_best_checkpoint_by_success_survives_a_resume(tmp_path):
     best.update({"success": 0.5}, params, 2, {})
     best.update({"success": 0.25}, {"w": np.zeros((2, 2), np.float32)}, 4, {})  # worse: not kept
     best.update({"success": 0.5}, {"w": np.full((2, 2), 2.0, np.float32)}, 6, {})  # a tie: the later step
-    flat, meta = checkpoint.read(tmp_path / policy.BEST)
+    flat, meta = checkpoint.read(tmp_path / saved.BEST)
     assert meta["step"] == 6 and meta["eval"] == {"success": 0.5} and (flat["params/w"] == 2).all()
     rows = [{"step": "2", "success": "0.5"}, {"step": "4", "success": "0.25"}]  # eval.csv as read back
     resumed = train.Best(tmp_path, 4, rows)  # resumed at step 4: the step-6 best is redone, so dropped
-    assert resumed.value == 0.5 and not (tmp_path / policy.BEST).exists()
+    assert resumed.value == 0.5 and not (tmp_path / saved.BEST).exists()
     resumed.update({"param_norm": 3.0}, params, 6, {})  # an eval without success keeps nothing
-    assert not (tmp_path / policy.BEST).exists()
+    assert not (tmp_path / saved.BEST).exists()
 
 
 @pytest.mark.slow
@@ -634,8 +642,9 @@ def test_train_time_sums_resumed_legs():
 def test_shipped_four_block_policy_heads_for_the_first_block():
     """assets/policy_four_state: per-block state tokens; from a fresh four-block reset the chunk it predicts
     ends with a hand over block 0 (the block the demonstrator takes first), the start it used to miss."""
-    from ptejax import env, rollout
-    params, cfg, norm = policy.load(ROOT / "assets" / "policy_four_state")
+    from ptejax.sim import env
+    from ptejax.closedloop import rollout
+    params, cfg, norm = saved.load(ROOT / "assets" / "policy_four_state")
     assert cfg.state_dim == 26 and cfg.state_block_features == 6 and not cfg.use_images
     sys_ = env.make(env.EnvConfig(task="four"))
     keys = jax.random.split(jax.random.PRNGKey(7), 8)
@@ -656,15 +665,15 @@ def test_shipped_camera_policy_reads_the_block_from_its_images():
     """assets/policy_image: images + arm pose, no privileged state; at fresh resets (rendered here, on the
     CPU) its training-only auxiliary head reads the block's position far closer than the training mean
     does, though not within the 5 mm a grasp needs (about 3 cm at rest: docs/results.md)."""
-    from ptejax import env
-    params, cfg, norm = policy.load(ROOT / "assets" / "policy_image")
+    from ptejax.sim import env
+    params, cfg, norm = saved.load(ROOT / "assets" / "policy_image")
     assert cfg.use_images and not cfg.use_state and cfg.aux_state_weight > 0
     sys_ = env.make(env.EnvConfig(task="single", image_hw=cfg.image_hw))
 
     def read(key, cond):
         o = env.reset(sys_, key, cond).obs
-        obs = {"pose": data.normalize(norm, "pose", jnp.stack([o["pose"]] * 2)), "images": jnp.stack([o["images"]] * 2)}
-        seen = data.unnormalize(norm, "state", act.aux_state(params, cfg, act.forward(params, cfg, obs)["memory"]))
+        obs = {"pose": datasets.normalize(norm, "pose", jnp.stack([o["pose"]] * 2)), "images": jnp.stack([o["images"]] * 2)}
+        seen = datasets.unnormalize(norm, "state", act.aux_state(params, cfg, act.forward(params, cfg, obs)["memory"]))
         return seen[:3], o["state"][:3]
 
     seen, true = jax.jit(jax.vmap(read))(jax.random.split(jax.random.PRNGKey(7), 8), jnp.arange(8) % 4)

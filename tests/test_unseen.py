@@ -1,12 +1,13 @@
-"""Unseen objects (ptejax.objects): the scenes, the colour bookkeeping and the box a
+"""Unseen objects (ptejax.sim.unseen): the scenes, the colour bookkeeping and the box a
 released object lands in, against physical expectations."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax import env, rollout_metrics, scene, starts, tasks
-from ptejax import objects as unseen
+from ptejax.sim import env, scene, starts, tasks
+from ptejax.closedloop import rollout_metrics
+from ptejax.sim import unseen as unseen
 CFG = env.EnvConfig(task="single")
 
 

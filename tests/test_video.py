@@ -1,9 +1,11 @@
-"""ptejax.video on CPU: frame layout, and short expert and policy videos written, readable and atomic."""
+"""ptejax.studies.video on CPU: frame layout, and short expert and policy videos written, readable and atomic."""
 import cv2
 import numpy as np
 import pytest
 
-from ptejax import checkpoint, data, video
+from ptejax.util import checkpoint
+from ptejax.data import datasets
+from ptejax.studies import video
 
 VCFG = video.VideoConfig(res=(24, 32), chunk=4, tail_s=0.0)  # tiny frames, two chunks for 6 steps
 STEPS = 6
@@ -76,7 +78,7 @@ def tiny_policy_folder(tmp_path_factory, tiny_policy):
     params, cfg, norm = tiny_policy
     folder = tmp_path_factory.mktemp("policy")
     checkpoint.save(folder / "ckpt.npz", {"params": params},
-                    {"config": {"model": cfg.to_dict()}, "norm": data.norm_to_json(norm)})
+                    {"config": {"model": cfg.to_dict()}, "norm": datasets.norm_to_json(norm)})
     return folder, cfg
 
 

@@ -1,7 +1,8 @@
 """Demonstrator episodes with and without MJX's broadphase (max_geom_pairs): the same outcomes?"""
 import sys as _s
 import jax, jax.numpy as jnp, numpy as np
-from ptejax import env, expert, rollout
+from ptejax.sim import env, expert
+from ptejax.closedloop import rollout
 task, B, k = _s.argv[1], int(_s.argv[2]), int(_s.argv[3])
 res = {}
 for name, mgp in (("all", None), (f"k{k}", k)):

@@ -1,7 +1,7 @@
 """How many contact pairs have overlapping bounding spheres during demonstrator episodes (max_geom_pairs safety)."""
 import sys as _s
 import jax, jax.numpy as jnp, numpy as np
-from ptejax import env, expert
+from ptejax.sim import env, expert
 task = _s.argv[1]; B = int(_s.argv[2])
 sys = env.make(env.EnvConfig(task=task))
 m = sys.model

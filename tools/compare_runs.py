@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 
-from ptejax import runlog
+from ptejax.util import runlog
 
 
 def at_time(run, t) -> dict:

@@ -18,7 +18,10 @@ import argparse
 
 import numpy as np
 
-from ptejax import cli, data, env, estimator, io
+from ptejax.util import cli, io
+from ptejax.sim import env
+from ptejax.data import datasets
+from ptejax.policies import estimator
 
 
 def parse():
@@ -42,7 +45,7 @@ def main():
     args = parse()
     params, cfg, norm, _ = estimator.load(args.estimator)
     n = (cfg.state_dim - 2) // env.BLOCK_FEATURES
-    ds = data.load(args.data, keys=["images", "state", "pose"])
+    ds = datasets.load(args.data, keys=["images", "state", "pose"])
     state, pose = ds.arrays["state"], ds.arrays["pose"]
     if state.shape[1] != cfg.state_dim:
         raise SystemExit(f"--data {args.data}: states of {state.shape[1]} values, the estimator reads {cfg.state_dim}")

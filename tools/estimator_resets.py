@@ -5,7 +5,7 @@
 At a reset every block rests in its start slot, in full view: the easiest frame there is. Reports each
 block's position error (mm; median, mean), the error under the best renumbering of the blocks (whether the
 estimate finds the blocks but numbers them wrongly), and the estimator's state normalisation (its std per
-block position: a std of metres says fallen blocks were in its labels, ptejax.estimator.on_table).
+block position: a std of metres says fallen blocks were in its labels, ptejax.policies.estimator.on_table).
 
 With --fit STEPS instead of --estimator: first train a fresh estimator (`small` layout, backbone from the
 perception probe) on --train-resets other resets alone, clean labels by construction, for at most
@@ -28,7 +28,9 @@ import time
 import jax
 import numpy as np
 
-from ptejax import act, cli, env, estimator, io, probe, starts
+from ptejax.util import cli, io
+from ptejax.sim import env, starts
+from ptejax.policies import act, estimator, probe
 
 
 def parse():

@@ -25,7 +25,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import act, cli, data, env, io, policy
+from ptejax.util import cli, io
+from ptejax.sim import env
+from ptejax.data import datasets
+from ptejax.policies import act, saved
 
 # Layout of the 26 action numbers, per arm: p (3), i (3), j (3), k (3), grip (1).
 GROUPS = {"position_mm": [0, 1, 2, 13, 14, 15], "rotation": list(range(3, 12)) + list(range(16, 25)),
@@ -35,14 +38,14 @@ GROUPS = {"position_mm": [0, 1, 2, 13, 14, 15], "rotation": list(range(3, 12)) +
 def batch_errors(params, cfg, norm, batch):
     """(normalised |err| (B, k, 26), world |err| (B, k, 26)) of the z = 0 prediction."""
     pred = jax.vmap(lambda o: act.apply(params, cfg, o)[0])(batch["obs"])  # (B, k, 26)
-    world = lambda a: data.unnormalize(norm, "action", a)
+    world = lambda a: datasets.unnormalize(norm, "action", a)
     return jnp.abs(pred - batch["action"]), jnp.abs(world(pred) - world(batch["action"]))
 
 
 def aux_errors(params, cfg, norm, batch):
     """(B, blocks) world distance (m) between each block's position at t and the auxiliary head's reading."""
     out = jax.vmap(lambda o: act.forward(params, cfg, o)["memory"])(batch["obs"])  # (B, T, d)
-    world = lambda s: data.unnormalize(norm, "state", s)
+    world = lambda s: datasets.unnormalize(norm, "state", s)
     pred, true = world(jax.vmap(lambda m: act.aux_state(params, cfg, m))(out)), world(batch["obs"]["state"][:, -1])
     n = cfg.state_dim // env.BLOCK_FEATURES
     pos = lambda s: s[:, :n * env.BLOCK_FEATURES].reshape(len(s), n, env.BLOCK_FEATURES)[..., :3]
@@ -58,27 +61,27 @@ def early_batch(ds, norm, cfg, t_max: int, stride: int) -> dict:
     obs_idx = start[:, None] + np.maximum(t[:, None] - np.arange(cfg.n_obs - 1, -1, -1), 0)  # (B, n_obs)
     offs = t[:, None] + np.arange(cfg.chunk)  # (B, k)
     act_idx = start[:, None] + np.minimum(offs, length[:, None] - 1)
-    obs = {k: data.normalize(norm, k, jnp.asarray(ds.arrays[k][obs_idx])) for k in ("pose", "state") if k in ds.arrays}
+    obs = {k: datasets.normalize(norm, k, jnp.asarray(ds.arrays[k][obs_idx])) for k in ("pose", "state") if k in ds.arrays}
     if "images" in ds.arrays:
         obs["images"] = jnp.asarray(ds.arrays["images"][obs_idx])
-    return {"obs": obs, "action": data.normalize(norm, "action", jnp.asarray(ds.arrays["action"][act_idx])),
+    return {"obs": obs, "action": datasets.normalize(norm, "action", jnp.asarray(ds.arrays["action"][act_idx])),
             "is_pad": jnp.asarray(offs >= length[:, None])}
 
 
 def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int, first_seconds=None) -> dict:
     """Held-out errors of the policy at `path` on `batches` random batches of the dataset at `data_dir`
     (or, with first_seconds, on every episode's first seconds, every 0.1 s)."""
-    params, cfg, norm = policy.load(path)
+    params, cfg, norm = saved.load(path)
     aux = bool(cfg.aux_state_weight)  # a head that reads the state from the images: how well it sees
     keys = ["pose", "action"] + (["images"] if cfg.reads_images else []) + (["state"] if cfg.use_state or aux else [])
-    ds = data.load(data_dir, keys)
-    dev = data.to_device(ds)
+    ds = datasets.load(data_dir, keys)
+    dev = datasets.to_device(ds)
     dev["norm"] = norm  # the policy's normalisation, not the held-out set's
     step = jax.jit(lambda k: (lambda b: (*batch_errors(params, cfg, norm, b), b["is_pad"]))(
-        data.sample(k, dev, batch_size, cfg.chunk, cfg.n_obs)))
+        datasets.sample(k, dev, batch_size, cfg.chunk, cfg.n_obs)))
     norm_err, world_err, valid, aux_err = [], [], [], []
     if aux and first_seconds is None:
-        aux_step = jax.jit(lambda k: aux_errors(params, cfg, norm, data.sample(k, dev, batch_size, cfg.chunk, cfg.n_obs)))
+        aux_step = jax.jit(lambda k: aux_errors(params, cfg, norm, datasets.sample(k, dev, batch_size, cfg.chunk, cfg.n_obs)))
         aux_err = [np.asarray(aux_step(jax.random.fold_in(jax.random.PRNGKey(seed), i))) for i in range(batches)]
     if first_seconds is not None:
         hz = round(ds.manifest["config"].get("ctrl_hz", env.EnvConfig().ctrl_hz))

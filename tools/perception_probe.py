@@ -1,4 +1,4 @@
-"""How precisely do our cameras show the block at rest? A CNN probe per image setting (ptejax/probe.py).
+"""How precisely do our cameras show the block at rest? A CNN probe per image setting (ptejax/policies/probe.py).
 
     python tools/perception_probe.py --settings 64x48:1 64x48:4 128x96:1 --out runs/probe
 
@@ -25,7 +25,9 @@ from pathlib import Path
 
 import jax
 
-from ptejax import act, cli, env, io, probe
+from ptejax.util import cli, io
+from ptejax.sim import env
+from ptejax.policies import act, probe
 
 
 def main():
@@ -85,13 +87,13 @@ def main():
 
 def evaluate(p, args):
     """--eval: a saved probe's error over --demos' frames."""
-    from ptejax import data
+    from ptejax.data import datasets
     if not args.demos:
         p.error("--eval needs --demos DIR (a dataset with images)")
     params, cfg, norm = probe.load(args.eval)
     if norm is None:
         p.error(f"--eval {args.eval}: saved without its readout's normalisation (xy_norm); retrain it")
-    ds = data.load(args.demos, keys=["state", "images"])
+    ds = datasets.load(args.demos, keys=["state", "images"])
     if tuple(ds.arrays["images"].shape[2:4]) != (cfg.image_hw[0], 2 * cfg.image_hw[1]):
         p.error(f"--demos {args.demos}: images {ds.arrays['images'].shape[2:4]}, the probe's are "
                 f"{cfg.image_hw[0]} x {2 * cfg.image_hw[1]} (H x 2W)")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ptejax import io
+from ptejax.util import io
 
 
 def read(run: str) -> dict:

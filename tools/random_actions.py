@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax import cli, control, env, io
+from ptejax.util import cli, io
+from ptejax.sim import control, env
 
 
 def make_runner(sys: env.Sys, batch: int, steps: int):

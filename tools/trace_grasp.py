@@ -2,7 +2,7 @@
 
     python tools/trace_grasp.py --f 0 10 --episodes 4 --out runs/trace_grasp
 
-For each (f, variant, episode) it runs the sweep's own closed-loop step with ptejax.grasp_trace's
+For each (f, variant, episode) it runs the sweep's own closed-loop step with ptejax.studies.grasp_trace's
 hook, which records the commanded and measured grip, the measured and commanded TCP height above the grasp
 height, the TCP's horizontal distance to the block, the block's height and the TCP position. It reports, per episode,
 the TCP height and distance at the moment the grip command first passes 0.5 (the fingers start to
@@ -16,7 +16,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax import cli, env, executor, grasp_trace, io, policy, rollout, sweep
+from ptejax.util import cli, io
+from ptejax.sim import env
+from ptejax.pte import executor
+from ptejax.policies import saved
+from ptejax.closedloop import rollout, sweep
+from ptejax.studies import grasp_trace
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -29,7 +34,7 @@ def main():
     p.add_argument("--task", default="single", choices=["single", "four"], help="four: the trace follows block 0, the first sorted")
     p.add_argument("--out", default="runs/trace_grasp")
     args = p.parse_args()
-    params, act_cfg, norm = policy.load(args.policy)
+    params, act_cfg, norm = saved.load(args.policy)
     if args.episodes < 1 or args.steps < 1:
         p.error(f"--episodes {args.episodes} / --steps {args.steps}: both must be at least 1")
     bad = [f for f in args.f if not 0 <= f < act_cfg.chunk]

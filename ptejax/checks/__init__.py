@@ -1,0 +1,1 @@
+"""Self-checks run as programs (multi-process sharding)."""

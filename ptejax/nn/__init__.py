@@ -1,0 +1,1 @@
+"""Neural-network pieces in raw JAX: layers, the transformer, the image backbone, AdamW, augmentation."""

@@ -1,0 +1,1 @@
+"""Studies built on the closed loop: speed-up comparisons, four blocks, videos, grasp traces."""

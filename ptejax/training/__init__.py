@@ -1,0 +1,1 @@
+"""Training: the ACT train loop and on-policy (DAgger) collection rounds."""

@@ -1,0 +1,1 @@
+"""Plumbing every layer uses: atomic files, command lines, checkpoints, run logs, profiles, devices."""
