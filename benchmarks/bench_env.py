@@ -28,12 +28,12 @@ from ptejax.sim import env, expert
 from ptejax.closedloop import rollout
 
 
-def bench(sys: env.Sys, batch: int, steps: int, repeats: int) -> dict:
+def bench(world: env.World, batch: int, steps: int, repeats: int) -> dict:
     """Time one batch size; returns a result row."""
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     conds = jnp.arange(batch) % len(env.CONDITIONS)
-    ecfg = expert.ExpertConfig.for_task(sys.cfg.task)
-    run = lambda: rollout.expert_episodes(sys, keys, conds, steps, ecfg)[0]
+    ecfg = expert.ExpertConfig.for_task(world.cfg.task)
+    run = lambda: rollout.expert_episodes(world, keys, conds, steps, ecfg)[0]
     t0 = time.perf_counter()
     out = jax.block_until_ready(run())
     compile_s = time.perf_counter() - t0
@@ -44,19 +44,19 @@ def bench(sys: env.Sys, batch: int, steps: int, repeats: int) -> dict:
         times.append(time.perf_counter() - t0)
     dt = float(np.median(times))
     contact = out.data._impl.contact
-    return {"task": sys.cfg.task, "batch": batch, "steps": steps, "ctrl_steps_per_s": batch * steps / dt,
-            "physics_steps_per_s": batch * steps * sys.cfg.substeps / dt, "median_s": dt,
+    return {"task": world.cfg.task, "batch": batch, "steps": steps, "ctrl_steps_per_s": batch * steps / dt,
+            "physics_steps_per_s": batch * steps * world.cfg.substeps / dt, "median_s": dt,
             "first_call_s": compile_s, "contact_slots": int(contact.dist.shape[-1]),
             "active_contacts_final_mean": float(np.mean(np.sum(np.asarray(contact.dist) < 0, -1))),
             "success": float(np.mean(np.asarray(out.success))), "device": jax.devices()[0].device_kind}
 
 
-def breakdown(sys: env.Sys, batch: int, steps: int) -> dict:
+def breakdown(world: env.World, batch: int, steps: int) -> dict:
     """Control steps/s of bare physics (substeps x mjx.step) against the whole env.step, arms holding still."""
-    states = jax.vmap(lambda k: env.reset(sys, k, 0))(jax.random.split(jax.random.PRNGKey(0), batch))
+    states = jax.vmap(lambda k: env.reset(world, k, 0))(jax.random.split(jax.random.PRNGKey(0), batch))
     repeat = lambda f, x, n: jax.lax.scan(lambda x, _: (f(x), None), x, None, length=n)[0]
-    bare = lambda d: repeat(lambda d: mjx.step(sys.model, d), d, sys.cfg.substeps)  # one control period
-    full = lambda s: env.step(sys, s, s.target)
+    bare = lambda d: repeat(lambda d: mjx.step(world.model, d), d, world.cfg.substeps)  # one control period
+    full = lambda s: env.step(world, s, s.target)
     out = {"batch": batch, "steps": steps, "device": jax.devices()[0].device_kind}
     for name, f, x in (("physics", bare, states.data), ("env_step", full, states)):
         run = jax.jit(lambda x: repeat(jax.vmap(f), x, steps))
@@ -85,17 +85,17 @@ def main():
     p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (the same physics)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()
-    sys = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, **cli.physics_kwargs(args)))
-    steps = args.steps or sys.cfg.max_steps
+    world = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, **cli.physics_kwargs(args)))
+    steps = args.steps or world.cfg.max_steps
     if args.breakdown:
-        r = breakdown(sys, args.breakdown, args.steps or 20)
+        r = breakdown(world, args.breakdown, args.steps or 20)
         print(r)
         return io.write_json(Path(args.out), {"config": vars(args), "breakdown": r})
     print(f"{'task':7s} {'batch':>6s} {'ctrl steps/s':>13s} {'physics/s':>11s} {'compile s':>9s} "
           f"{'slots':>6s} {'active':>6s}   ({jax.devices()[0].device_kind}, {steps} steps)", flush=True)
     rows, extra = [], {"xla_flags": os.environ.get("XLA_FLAGS", "")}
     for b in args.batches:
-        rows.append(bench(sys, b, steps, args.repeats))
+        rows.append(bench(world, b, steps, args.repeats))
         print(row_text(rows[-1]), flush=True)
         io.write_json(Path(args.out), {"config": vars(args) | {"steps": steps} | extra, "rows": rows})
 

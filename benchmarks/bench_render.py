@@ -34,22 +34,22 @@ def parse_res(text: str) -> tuple[int, int]:
     return h, w
 
 
-def make_states(sys, batch: int, seed: int):
+def make_states(world, batch: int, seed: int):
     """B reset envs (random blocks and conditions), batched on the leading axis."""
     keys = jax.random.split(jax.random.key(seed), batch)
-    return jax.jit(jax.vmap(lambda k: env.reset(sys, k)))(keys)
+    return jax.jit(jax.vmap(lambda k: env.reset(world, k)))(keys)
 
 
-def render_fn(sys, rcfg: render.RenderConfig):
+def render_fn(world, rcfg: render.RenderConfig):
     """Jitted batch renderer: (data, rgba, lights_off) -> (B, 3, H, 2W, 3) uint8."""
-    one = lambda d, rgba, lights_off: render.render_pairs(rcfg, sys.model, d, rgba, lights_off, sys.idx.cameras)
+    one = lambda d, rgba, lights_off: render.render_pairs(rcfg, world.model, d, rgba, lights_off, world.idx.cameras)
     return jax.jit(jax.vmap(one))
 
 
-def physics_fn(sys):
+def physics_fn(world):
     """Jitted batch physics of one control step: substeps x mjx.step."""
     def one(d):
-        d, _ = lax.scan(lambda d, _: (mjx.step(sys.model, d), None), d, None, length=sys.cfg.substeps)
+        d, _ = lax.scan(lambda d, _: (mjx.step(world.model, d), None), d, None, length=world.cfg.substeps)
         return d
     return jax.jit(jax.vmap(one))
 
@@ -71,18 +71,18 @@ def time_fn(fn, args, warmup: int, repeats: int):
     return compile_s, statistics.median(times), temp
 
 
-def bench_batch(sys, batch: int, cfg) -> list[dict]:
+def bench_batch(world, batch: int, cfg) -> list[dict]:
     """Rows for one batch size: the physics step and the renderer in each layout."""
     h, w = parse_res(cfg.res)
-    states = make_states(sys, batch, cfg.seed)
-    rgba = jax.jit(jax.vmap(lambda s: env.geom_rgba(sys, s)))(states)
+    states = make_states(world, batch, cfg.seed)
+    rgba = jax.jit(jax.vmap(lambda s: env.geom_rgba(world, s)))(states)
     lights = states.lights_off.astype(jnp.float32)
-    c, phys_s, temp = time_fn(physics_fn(sys), (states.data,), cfg.warmup, cfg.repeats)
-    rows = [dict(what="physics", batch=batch, substeps=sys.cfg.substeps, compile_s=c, ms=1e3 * phys_s,
+    c, phys_s, temp = time_fn(physics_fn(world), (states.data,), cfg.warmup, cfg.repeats)
+    rows = [dict(what="physics", batch=batch, substeps=world.cfg.substeps, compile_s=c, ms=1e3 * phys_s,
                  per_s=batch / phys_s, temp_mb=temp and temp / 1e6)]
     for layout in cfg.layouts:
         rcfg = render.RenderConfig(height=h, width=w, depth=cfg.depth, geom_last=layout == "last")
-        c, s, temp = time_fn(render_fn(sys, rcfg), (states.data, rgba, lights), cfg.warmup, cfg.repeats)
+        c, s, temp = time_fn(render_fn(world, rcfg), (states.data, rgba, lights), cfg.warmup, cfg.repeats)
         rows.append(dict(what=f"render_{layout}", batch=batch, res=f"{w}x{h}", depth=cfg.depth, compile_s=c,
                          ms=1e3 * s, per_s=batch / s, ratio_to_physics=s / phys_s, temp_mb=temp and temp / 1e6))
     return rows
@@ -121,14 +121,14 @@ def main():
     dev = jax.devices()[0]
     print(f"backend {jax.default_backend()}, device {dev.device_kind}, jax {jax.__version__}, "
           f"{os.cpu_count()} CPUs, task {cfg.task}, {cfg.res} per eye x 6 eyes")
-    sys = env.make(env.EnvConfig(task=cfg.task))
+    world = env.make(env.EnvConfig(task=cfg.task))
     rows = []
     for b in cfg.batches:
-        rows += bench_batch(sys, b, cfg)
+        rows += bench_batch(world, b, cfg)
         print_rows([r for r in rows if r["batch"] == b])
     meta = dict(backend=jax.default_backend(), device=dev.device_kind, jax=jax.__version__, cpus=os.cpu_count(),
                 host=platform.node(), date=datetime.datetime.now().isoformat(), settings=vars(cfg),
-                ngeom=int(sys.model.ngeom))
+                ngeom=int(world.model.ngeom))
     os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
     tmp = cfg.out + ".tmp"
     with open(tmp, "w") as fh:

@@ -38,11 +38,11 @@ def load(args):
     return act.init(jax.random.PRNGKey(0), cfg), cfg, norm
 
 
-def time_sweep(sys, spec, params, norm, lanes: int, steps: int) -> dict:
+def time_sweep(world, spec, params, norm, lanes: int, steps: int) -> dict:
     """Two calls of the whole sweep: (first = compile + run, second = run)."""
     fs = np.arange(lanes) % 5 * 5  # f in {0, 5, 10, 15, 20}
     keys = jax.random.split(jax.random.PRNGKey(0), lanes)
-    run = lambda: rollout.policy_episodes(sys, spec, params, norm, keys, np.arange(lanes) % 4,
+    run = lambda: rollout.policy_episodes(world, spec, params, norm, keys, np.arange(lanes) % 4,
                                           executor.lanes(fs, 0.05), steps)
     t0 = time.perf_counter()
     jax.block_until_ready(run())
@@ -58,13 +58,13 @@ def _lane(f: int = 10):
     return jax.tree.map(lambda x: x[0], executor.lanes([f], 0.05))
 
 
-def time_mjx_loop(sys, spec, params, norm, steps: int) -> dict:
+def time_mjx_loop(world, spec, params, norm, steps: int) -> dict:
     """One episode, a Python loop over steps with per-step jitted calls, the env MJX with batch 1."""
     lane = _lane()
     select = jax.jit(lambda ens, prev, cur: cpu_sim.policy_action(spec, params, norm, lane, ens, prev, cur))
-    env_step = jax.jit(lambda s, a: env.step(sys, s, a))
-    carry = jax.jit(lambda k: rollout.init(sys, spec, k, 0))(jax.random.PRNGKey(0))
-    state, ens, prev = carry.state, carry.ens, carry.prev
+    env_step = jax.jit(lambda s, a: env.step(world, s, a))
+    carry = jax.jit(lambda k: rollout.init(world, spec, k, 0))(jax.random.PRNGKey(0))
+    state, ens, prev = carry.state, carry.sel, carry.prev
 
     def loop(n, state, ens, prev):
         for _ in range(n):
@@ -80,12 +80,12 @@ def time_mjx_loop(sys, spec, params, norm, steps: int) -> dict:
     return {"steps": steps, "run_s": dt, "closed_loop_steps_per_s": steps / dt}
 
 
-def time_c_sim(sys, spec, params, norm, steps: int) -> dict:
+def time_c_sim(world, spec, params, norm, steps: int) -> dict:
     """One episode on MuJoCo's C simulator (CPU) with the policy on the device: cpu_sim.run_policy."""
-    model, idx = cpu_sim.make(sys.cfg)
-    start = jax.jit(lambda k: env.reset(sys, k, 0))(jax.random.PRNGKey(0))
-    cpu_sim.run_policy(cpu_sim.from_state(model, idx, sys.cfg, start), spec, params, norm, _lane(), 3)  # compile
-    sim = cpu_sim.from_state(model, idx, sys.cfg, start)
+    model, idx = cpu_sim.make(world.cfg)
+    start = jax.jit(lambda k: env.reset(world, k, 0))(jax.random.PRNGKey(0))
+    cpu_sim.run_policy(cpu_sim.from_state(model, idx, world.cfg, start), spec, params, norm, _lane(), 3)  # compile
+    sim = cpu_sim.from_state(model, idx, world.cfg, start)
     t0 = time.perf_counter()
     cpu_sim.run_policy(sim, spec, params, norm, _lane(), steps)
     dt = time.perf_counter() - t0
@@ -111,12 +111,12 @@ def main():
     if args.per_device:
         args.lanes *= len(jax.devices())
     params, cfg, norm = load(args)
-    sys = env.make(env.EnvConfig(task=args.task, image_hw=cfg.image_hw if cfg.use_images else None))
+    world = env.make(env.EnvConfig(task=args.task, image_hw=cfg.image_hw if cfg.use_images else None))
     spec = rollout.PolicySpec(act_cfg=cfg)
-    sweep = time_sweep(sys, spec, params, norm, args.lanes, args.steps)
-    base = {"mjx_batch1": time_mjx_loop(sys, spec, params, norm, args.seq_steps)}
+    sweep = time_sweep(world, spec, params, norm, args.lanes, args.steps)
+    base = {"mjx_batch1": time_mjx_loop(world, spec, params, norm, args.seq_steps)}
     if not cfg.use_images:
-        base["c_simulator"] = time_c_sim(sys, spec, params, norm, args.seq_steps)
+        base["c_simulator"] = time_c_sim(world, spec, params, norm, args.seq_steps)
     ratios = {k: sweep["closed_loop_steps_per_s"] / v["closed_loop_steps_per_s"] for k, v in base.items()}
     dev = f"{jax.devices()[0].device_kind} x {len(jax.devices())}"
     print(f"policy: {'trained ' + args.policy if args.policy else 'random ' + args.preset}, images={cfg.use_images}; {dev}")

@@ -1,7 +1,7 @@
 """Benchmark the ACT train step: samples/s, FLOP counts side by side, and MFU against a measured peak.
 
-    python benchmarks/bench_train.py --preset base --batch 256 --bf16 --step new --steps-per-call 10
-    python benchmarks/bench_train.py --preset base --batch 256 --bf16 --step old        # the original step
+    python benchmarks/bench_train.py --preset base --batch 256 --bf16 --step fused --steps-per-call 10
+    python benchmarks/bench_train.py --preset base --batch 256 --bf16 --step reference        # the original step
     python benchmarks/bench_train.py --peak --out R/peak.json      # this card's bf16 matmul peak
     python benchmarks/bench_train.py --preset tiny --batch 8 --steps 2 --state-only      # CPU smoke run
     python benchmarks/bench_train.py --table R                     # R/*.json rows -> R/table.md, R/table.csv
@@ -45,7 +45,7 @@ def parse(argv=None):
     p.add_argument("--steps", type=int, default=40, help="timed steps (after warmup); a multiple of --steps-per-call")
     p.add_argument("--warmup", type=int, default=2, help="untimed calls first")
     p.add_argument("--bf16", action="store_true")
-    p.add_argument("--step", choices=act.STEPS, default="new")
+    p.add_argument("--step", choices=act.STEPS, default="fused")
     p.add_argument("--steps-per-call", type=int, default=1, help="optimiser steps per jitted call (lax.scan)")
     p.add_argument("--conv-impl", choices=act.CONV_IMPLS, default=None, help="override the step's")
     p.add_argument("--act-dtype", choices=act.DTYPES, default=None, help="override the step's")

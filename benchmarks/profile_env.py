@@ -68,17 +68,17 @@ def main():
     p.add_argument("--out", default="runs/profile_env")
     args = p.parse_args()
     out = Path(args.out)
-    sys = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, max_geom_pairs=args.max_geom_pairs,
+    world = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, max_geom_pairs=args.max_geom_pairs,
                                  max_contact_points=args.max_contact_points, solver_iterations=args.iterations,
                                  ls_iterations=args.ls_iterations))
     keys = jax.random.split(jax.random.PRNGKey(0), args.batch)
     conds = jnp.arange(args.batch) % len(env.CONDITIONS)
     ecfg = expert.ExpertConfig.for_task(args.task)
-    run = lambda: rollout.expert_episodes(sys, keys, conds, args.steps, ecfg)[0]
-    with newton_as_scan(int(sys.model.opt.iterations)) if args.newton_scan else contextlib.nullcontext():
+    run = lambda: rollout.expert_episodes(world, keys, conds, args.steps, ecfg)[0]
+    with newton_as_scan(int(world.model.opt.iterations)) if args.newton_scan else contextlib.nullcontext():
         jax.block_until_ready(run())  # compile (and trace: the patch is needed only here)
-    with newton_as_scan(int(sys.model.opt.iterations)) if args.newton_scan else contextlib.nullcontext():
-        hlo = rollout.expert_episodes.lower(sys, keys, conds, args.steps, ecfg).compile().as_text()
+    with newton_as_scan(int(world.model.opt.iterations)) if args.newton_scan else contextlib.nullcontext():
+        hlo = rollout.expert_episodes.lower(world, keys, conds, args.steps, ecfg).compile().as_text()
     t0 = time.perf_counter()
     final = jax.block_until_ready(run())
     untraced = time.perf_counter() - t0
@@ -86,7 +86,7 @@ def main():
     summary = {"untraced_s": untraced, "ctrl_steps_per_s_untraced": args.batch * args.steps / untraced,
                "device": jax.devices()[0].device_kind, "xla_flags": os.environ.get("XLA_FLAGS", ""),
                "success": float(np.mean(np.asarray(final.success))), "qpos_checksum": float(np.abs(qpos).sum()),
-               "block_z_mean": float(qpos[:, np.array(sys.idx.block_qpos) + 2].mean())}
+               "block_z_mean": float(qpos[:, np.array(world.idx.block_qpos) + 2].mean())}
     if args.no_trace:
         print(summary)
         return io.write_json(out / "profile.json", {"config": vars(args), "profile": summary})

@@ -64,11 +64,11 @@ def parse_control(text: str) -> control.ControlConfig:
     return control.ControlConfig(**kw)
 
 
-def run_block(sys, pol, path, settings, args, tags) -> tuple[list, list, float]:
+def run_block(world, pol, path, settings, args, tags) -> tuple[list, list, float]:
     """One (policy at `path`, env): its settings as one program -> (table rows, episode rows, wall s)."""
     params, act_cfg, norm = pol
     t0 = time.time()
-    out = speedups.run(sys, saved.spec(path, act_cfg), params, norm, settings, args.episodes,
+    out = speedups.run(world, saved.spec(path, act_cfg), params, norm, settings, args.episodes,
                        args.seed, args.condition)
     wall = time.time() - t0
     print(f"{tags}: {len(settings)} settings x {args.episodes} episodes in {wall:.1f} s incl. compile")
@@ -124,12 +124,12 @@ def videos(table, blocks, args, outdir: Path) -> None:
     """The fastest successful setting of each method: its first successful episode."""
     from ptejax.studies import video
     for r in speedups.fastest(table):
-        sys, path, settings, eps = blocks[(r["policy"], r["control"])]
+        world, path, settings, eps = blocks[(r["policy"], r["control"])]
         params, act_cfg, norm = saved.load(path)
         s = next(s for s in settings if s.text == r["setting"])
         ep = next(e["episode"] for e in eps if e["setting"] == s.text and e["success"])
         name = f"{r['policy']}_{r['control']}_{s.text}".replace(":", "_").replace(",", "_").replace("=", "")
-        video.policy_video_of(sys, params, act_cfg, norm, args.condition, 0, 0.05, args.seed,
+        video.policy_video_of(world, params, act_cfg, norm, args.condition, 0, 0.05, args.seed,
                               outdir / f"{name[:120]}.mp4", episode=ep, lane=speedups.one_lane(s, act_cfg.chunk),
                               label=f"{r['policy']} {r['control']} {s.text}", spec=saved.spec(path, act_cfg))
 
@@ -214,11 +214,11 @@ def main():
              for path in args.policies]
     outdir = Path(args.out)
     table, episodes, blocks, walls = [], [], {}, []
-    for i, (sys, path, ss, tags) in enumerate(jobs):
-        rows, eps, wall = run_block(sys, policies[path], path, ss, args, tags)
+    for i, (world, path, ss, tags) in enumerate(jobs):
+        rows, eps, wall = run_block(world, policies[path], path, ss, args, tags)
         table, episodes = speedups.add_speedup(table + rows, (table + rows)[0]), episodes + eps
         walls.append(wall)
-        blocks[(tags["policy"], tags["control"])] = (sys, path, ss, eps)
+        blocks[(tags["policy"], tags["control"])] = (world, path, ss, eps)
         config = {**vars(args), "settings": [s.text for s in settings], "control_limits": repr(ctrl),
                   "readers": {path: saved.reader(saved.spec(path, pol[1])) for path, pol in policies.items()},
                   "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()), "wall_s": walls,

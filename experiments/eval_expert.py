@@ -27,7 +27,7 @@ from ptejax.closedloop import rollout
 def evaluate(task: str, per_condition: int, seed: int, ecfg: expert.ExpertConfig | None = None,
              batch: int | None = None, **env_kw) -> dict:
     """Run per_condition episodes of each condition (env_kw: other EnvConfig fields); return a summary table."""
-    sys = env.make(env.EnvConfig(task=task, **env_kw))
+    world = env.make(env.EnvConfig(task=task, **env_kw))
     ecfg = ecfg or expert.ExpertConfig.for_task(task)
     n = 4 * per_condition
     batch = batch or n
@@ -36,7 +36,7 @@ def evaluate(task: str, per_condition: int, seed: int, ecfg: expert.ExpertConfig
     t0 = time.time()
     outs = []
     for i in range(0, n, batch):  # the same episodes whatever the batch: one key each
-        final, _ = rollout.expert_episodes(sys, keys[i:i + batch], conds[i:i + batch], sys.cfg.max_steps, ecfg)
+        final, _ = rollout.expert_episodes(world, keys[i:i + batch], conds[i:i + batch], world.cfg.max_steps, ecfg)
         outs.append(jax.device_get({k: getattr(final, k) for k in
                                     ("success", "success_time", "failure", "placed", "placed_time", "bad_action")}))
     out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}

@@ -19,10 +19,10 @@ def run(args) -> video.Written:
     """Simulate, render and write the video."""
     vcfg = video.VideoConfig(res=video.parse_res(args.res), chunk=args.chunk, tail_s=args.tail,
                              overview_fovy=args.overview_fovy, fps=args.fps)
-    sys = env.make(env.EnvConfig(task=args.task))
+    world = env.make(env.EnvConfig(task=args.task))
     out = args.out or f"runs/videos/expert_{args.task}.mp4"
     log = lambda line: print(line, flush=True)
-    return video.expert_video(sys, out, args.condition, args.seed, vcfg, args.max_seconds, log=log)
+    return video.expert_video(world, out, args.condition, args.seed, vcfg, args.max_seconds, log=log)
 
 
 def parse_args():

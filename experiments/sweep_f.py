@@ -29,17 +29,17 @@ PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20
 
 def run(policy_path: str, fs: list[int], episodes: int, task: str, condition: str, m: float, seed: int,
         variants=("pte",)):
-    """Run the whole sweep (variant x f x episode lanes) as one program; returns (per-episode arrays, wall s, sys)."""
+    """Run the whole sweep (variant x f x episode lanes) as one program; returns (per-episode arrays, wall s, world)."""
     params, act_cfg, norm = saved.load(policy_path)
-    sys = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
+    world = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
     lay = sweep.layout(variants, fs, episodes)
     t0 = time.time()
-    out = rollout.policy_episodes(sys, saved.spec(policy_path, act_cfg), params, norm,
+    out = rollout.policy_episodes(world, saved.spec(policy_path, act_cfg), params, norm,
                                   sweep.episode_keys(seed, lay["episode"]), sweep.conditions(lay["episode"], condition),
-                                  sweep.lanes(lay, m), sys.cfg.max_steps)
+                                  sweep.lanes(lay, m), world.cfg.max_steps)
     out = jax.tree.map(lambda x: np.asarray(x)[:lay["n"]], out)
     out["f"], out["variant"], out["episode"] = (lay[k][:lay["n"]] for k in ("f", "variant", "episode"))
-    return out, time.time() - t0, sys
+    return out, time.time() - t0, world
 
 
 def print_table(rows: list[dict]) -> None:
@@ -118,11 +118,11 @@ def main():
     if small:
         say(f"CPU backend: running a small sweep ({len(args.f)} f x {episodes} episodes) instead of "
             f"{len(args.f)} x {args.episodes}; pass --full for the whole default.")
-    out, wall, sys = run(args.policy, args.f, episodes, args.task, args.condition, args.m, args.seed,
+    out, wall, world = run(args.policy, args.f, episodes, args.task, args.condition, args.m, args.seed,
                          args.variants)
     lanes = len(args.variants) * len(args.f) * episodes
-    steps = lanes * sys.cfg.max_steps
-    say(f"{lanes} episodes x {sys.cfg.max_steps} steps in {wall:.1f} s incl. compile "
+    steps = lanes * world.cfg.max_steps
+    say(f"{lanes} episodes x {world.cfg.max_steps} steps in {wall:.1f} s incl. compile "
         f"on {jax.devices()[0].device_kind} x {len(jax.devices())} ({jax.process_count()} process(es))")
     if not distributed.is_main():
         return
@@ -137,7 +137,7 @@ def main():
     config = {**vars(args), "episodes_run": episodes, "device": jax.devices()[0].device_kind,
               "n_devices": len(jax.devices()), "n_processes": jax.process_count(), "wall_s": wall,
               "closed_loop_steps": steps,
-              "max_steps": sys.cfg.max_steps, "ctrl_hz": sys.cfg.ctrl_hz}
+              "max_steps": world.cfg.max_steps, "ctrl_hz": world.cfg.ctrl_hz}
     io.write_json(outdir / "results.json", {"config": config, "table": rows, "paper": PAPER})
     io.write_csv(outdir / "table.csv", rows)
     io.write_csv(outdir / "episodes.csv", sweep.episode_rows(out))

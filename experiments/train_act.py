@@ -8,7 +8,7 @@ Writes OUT/config.json, OUT/loss.csv, OUT/loss.png, OUT/ckpt/ckpt.npz (latest, a
 four conditions, the same episodes each time; elapsed_s and each evaluation's eval_s, so
 tools/compare_runs.py can set runs against training time) and OUT/ckpt_best/ckpt.npz (the best params by
 success). The model's state_dim and image size come from the dataset; the preset gives the rest.
---step new (default) runs the fast train step, --step old the original one (same model function,
+--step fused (default) runs the fast train step, --step reference the original one (same model function,
 same parameters; see act.runtime). A non-finite loss stops the run with exit code 1, its last
 finite checkpoint kept; a bad flag exits with code 2 and one line naming it.
 
@@ -68,8 +68,8 @@ def parse(argv=None):
                    help="warm start: params (and normalisation) from a saved policy of the same model; fresh optimiser")
     p.add_argument("--init-backbone", default=None, metavar="PROBE",
                    help="start the image backbone from a perception probe of this layout (tools/perception_probe.py --save)")
-    p.add_argument("--bf16", action="store_true", help="bfloat16 matmul/conv operands (and, --step new, activations)")
-    p.add_argument("--step", choices=act.STEPS, default="new", help="the fast train step or the original one")
+    p.add_argument("--bf16", action="store_true", help="bfloat16 matmul/conv operands (and, --step fused, activations)")
+    p.add_argument("--step", choices=act.STEPS, default="fused", help="the fast train step or the original one")
     p.add_argument("--steps-per-call", type=int, default=1, help="optimiser steps per jitted call (a lax.scan)")
     p.add_argument("--aug-shift", type=int, default=0, help="random-shift image augmentation by up to P pixels")
     g = p.add_mutually_exclusive_group()

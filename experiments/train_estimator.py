@@ -104,8 +104,8 @@ def main(argv=None):
     task = next(name for name, n in env.TASKS.items() if n == n_blocks)
     for n, jitter, k in ((args.resets, 0.0, args.seed + 1), (args.posed_resets, args.arm_jitter, args.seed + 2)):
         if n:
-            sys = env.make(env.EnvConfig(task=task, image_hw=hw, image_supersample=ss))
-            r_img, r_state = probe.frames(sys, jax.random.split(jax.random.PRNGKey(k), n), batch=256, arm_jitter=jitter)
+            world = env.make(env.EnvConfig(task=task, image_hw=hw, image_supersample=ss))
+            r_img, r_state = probe.frames(world, jax.random.split(jax.random.PRNGKey(k), n), batch=256, arm_jitter=jitter)
             images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
     if labels == "canonical":
         state, held_state = estimator.canonical(state, n_blocks), estimator.canonical(held_state, n_blocks)

@@ -7,8 +7,8 @@
 #   cudnn|xla (attention by jax.nn.dot_product_attention: cuDNN's fused kernel, or its XLA form),
 #   nodrop (dropout 0: what the dropout masks cost), flatopt (AdamW as one update over the concatenated leaves), rbg (JAX_DEFAULT_PRNG_IMPL=rbg: the masks' random bits
 #   by XLA's RngBitGenerator instead of threefry), f32 (float32 matmuls; rows are bf16 otherwise), state (no images), cublas (XLA_FLAGS: GEMMs by cuBLAS, no
-#   Triton GEMM autotuning: a compile-time lever). "old" is the original step (f32
-#   activations, cuDNN convs, one step a call), "new" act.runtime("new", bf16=True).
+#   Triton GEMM autotuning: a compile-time lever). "reference" is the original step (f32
+#   activations, cuDNN convs, one step a call), "fused" act.runtime("fused", bf16=True).
 # Phases: (1) this card's bf16 matmul peak (MFU's denominator); (2) every row lowered and compiled into
 #   JAX's persistent cache, J at a time (one cold compile of a base step takes ~1.5 min, 16 of them one
 #   after another would not fit a call), RESERVE s kept back for (3); SOLO=1 compiles the first row
@@ -19,16 +19,16 @@
 #   sampling, loss and gradient apart, three more compiles); (4) R/table.md and R/table.csv.
 # The rows come in priority order; a row that would pass DEADLINE is skipped (the log says which).
 #   bash jobs/train_bench.sh                                                    (~9 min on an H100)
-#   ROWS="tiny:cnn:8:new:n2:state tiny:cnn:8:old:state" STEPS=4 PEAK_N=128 EXTRA="--episodes 4 --t-max 30" \
+#   ROWS="tiny:cnn:8:fused:n2:state tiny:cnn:8:reference:state" STEPS=4 PEAK_N=128 EXTRA="--episodes 4 --t-max 30" \
 #     DEADLINE=1500 OUT=/tmp/tb R=/tmp/tb/r bash jobs/train_bench.sh               (the CPU check)
 # Back in $OUT: log.txt and results.tgz (R/*.json, R/*.log, table.md, table.csv).
 set -u
 OUT=${OUT:-runs/train_bench}; R=${R:-runs/train_bench}; DEADLINE=${DEADLINE:-530}
-ROWS=${ROWS:-"base:cnn:256:new:n10 base:cnn:256:old small:cnn:256:new:n10 small:cnn:256:old
-  base:cnn:1024:new:n10 base:cnn:1024:old base:resnet18:256:new:n10 base:resnet18:256:old
-  small:cnn:1024:new:n10 small:cnn:1024:old base:resnet18:1024:new:n10 base:resnet18:1024:old
-  base:cnn:256:new:n1 base:cnn:256:new:f32act:n10 base:cnn:256:new:lax:n10 base:cnn:256:new:nofuse:n10
-  base:cnn:256:new:scan:n10 base:cnn:256:new:n10:cublas"}
+ROWS=${ROWS:-"base:cnn:256:fused:n10 base:cnn:256:reference small:cnn:256:fused:n10 small:cnn:256:reference
+  base:cnn:1024:fused:n10 base:cnn:1024:reference base:resnet18:256:fused:n10 base:resnet18:256:reference
+  small:cnn:1024:fused:n10 small:cnn:1024:reference base:resnet18:1024:fused:n10 base:resnet18:1024:reference
+  base:cnn:256:fused:n1 base:cnn:256:fused:f32act:n10 base:cnn:256:fused:lax:n10 base:cnn:256:fused:nofuse:n10
+  base:cnn:256:fused:scan:n10 base:cnn:256:fused:n10:cublas"}
 J=${J:-16}; SOLO=${SOLO:-0}; TRACE=${TRACE:-1}; BREAKDOWN=${BREAKDOWN:-0}; RESERVE=${RESERVE:-230}; STEPS=${STEPS:-30}; PEAK_N=${PEAK_N:-8192}; LIMIT=${LIMIT:-200}
 EXTRA=${EXTRA:---episodes 16 --warmup 1}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}

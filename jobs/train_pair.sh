@@ -11,9 +11,9 @@ export PRESET=${PRESET:-base} TASK=single EPISODES=${EPISODES:-400} DSEED=${DSEE
 export EVAL_EVERY=${EVAL_EVERY:-1000} EVAL_EPISODES=${EVAL_EPISODES:-32} DATA=runs/demos_pair
 COMMON="--images --no-state --collect-batch $EPISODES"
 O=$OUT; OUT=$O/new R=runs/pair_log_new RUN=runs/pair_new NPC=10 DEADLINE=$(( TRAIN_S + COLLECT_S + 60 )) \
-  EXTRA="$COMMON --step new" bash jobs/train_run.sh
+  EXTRA="$COMMON --step fused" bash jobs/train_run.sh
 OUT=$O/old R=runs/pair_log_old RUN=runs/pair_old NPC=1 DEADLINE=$(( TRAIN_S + 60 )) \
-  EXTRA="$COMMON --step old" bash jobs/train_run.sh
+  EXTRA="$COMMON --step reference" bash jobs/train_run.sh
 rm -f $O/*/best_f16.npz.part*  # short runs' policies: not worth the return size
 python tools/compare_runs.py runs/pair_new runs/pair_old --labels "new step" "old step" --out $O/compare.png \
   > $O/compare.json 2>/dev/null; cat $O/compare.json

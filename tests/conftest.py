@@ -34,15 +34,15 @@ def four_sys():
 def reset():
     """One jitted env.reset (key and condition traced): eager MJX runs op by op and took minutes on CPU."""
     from ptejax.sim import env
-    return jax.jit(lambda sys, key, condition=None: env.reset(sys, key, None if condition is None else
+    return jax.jit(lambda world, key, condition=None: env.reset(world, key, None if condition is None else
                                                               jnp.int32(condition)))
 
 
 @pytest.fixture(scope="session")
 def resets():
-    """reset vmapped over keys: (sys, keys (B, 2), condition) -> B states; one compile per batch size."""
+    """reset vmapped over keys: (world, keys (B, 2), condition) -> B states; one compile per batch size."""
     from ptejax.sim import env
-    return jax.jit(jax.vmap(lambda sys, key, condition: env.reset(sys, key, condition), in_axes=(None, 0, None)))
+    return jax.jit(jax.vmap(lambda world, key, condition: env.reset(world, key, condition), in_axes=(None, 0, None)))
 
 
 @pytest.fixture(scope="session")

@@ -166,7 +166,7 @@ def test_new_runtime_fields_keep_the_model_function(tiny):
     cfg, params = tiny
     obs, actions = example(cfg)
     ref = APPLY(params, cfg, obs, actions, np.zeros(25, bool))[0]
-    new = act.preset("tiny", state_dim=S, **act.runtime("new", bf16=False))
+    new = act.preset("tiny", state_dim=S, **act.runtime("fused", bf16=False))
     assert (new.conv_impl, new.fuse_qkv, new.act_dtype) == ("lax", True, "float32")
     for cfg_new in (new, dataclasses.replace(new, conv_impl="mixed")):
         np.testing.assert_allclose(APPLY(params, cfg_new, obs, actions, np.zeros(25, bool))[0], ref, rtol=1e-4, atol=1e-4)
@@ -319,11 +319,11 @@ def test_fused_attention_is_a_gpu_default_and_loads_on_the_cpu(tiny, tmp_path):
     """The new bf16 step fuses attention on a GPU; a policy trained so loads here with XLA's form of it."""
     from ptejax.util import checkpoint
     from ptejax.policies import saved
-    assert act.runtime("new", True, fused_attention=True)["attn_impl"] == "cudnn"
-    assert act.runtime("new", False, fused_attention=True)["attn_impl"] == "einsum"  # cuDNN's kernel is 16-bit
-    assert act.runtime("new", True)["attn_impl"] == act.runtime("old", True).get("attn_impl", "einsum") == "einsum"
+    assert act.runtime("fused", True, fused_attention=True)["attn_impl"] == "cudnn"
+    assert act.runtime("fused", False, fused_attention=True)["attn_impl"] == "einsum"  # cuDNN's kernel is 16-bit
+    assert act.runtime("fused", True)["attn_impl"] == act.runtime("reference", True).get("attn_impl", "einsum") == "einsum"
     _, params = tiny
-    gpu = act.preset("tiny", state_dim=S, **act.runtime("new", True, fused_attention=True))
+    gpu = act.preset("tiny", state_dim=S, **act.runtime("fused", True, fused_attention=True))
     norm = {k: {"mean": np.zeros(n, np.float32), "std": np.ones(n, np.float32)}
             for k, n in (("pose", 26), ("state", S), ("action", 26))}
     checkpoint.save(tmp_path / "p.npz", {"params": params}, {"config": {"model": gpu.to_dict()}, "norm": norm})

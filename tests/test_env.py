@@ -11,10 +11,10 @@ from ptejax.sim import control, env, judge, scene, starts
 HOME_STEPS = 25  # 1.25 s: enough for a dropped block to settle
 
 
-def _hold(env_step, sys, state, n):
+def _hold(env_step, world, state, n):
     """Step with the current target (arms hold still) n times."""
     for _ in range(n):
-        state = env_step(sys, state, state.target)
+        state = env_step(world, state, state.target)
     return state
 
 
@@ -208,9 +208,9 @@ def test_broadphase_keeps_every_touching_pair(single_sys):
     spheres overlap); k=1 keeps only the table, n=4 only the 4 deepest touching points."""
     hx, _, hz = scene.TWO_STUD.half
     pos = jnp.array([[scene.BOX_X + scene.BOX_INNER_HALF - hx + 0.001, 0.0, hz - 0.001]])  # into wall and table
-    def touching(sys):
-        s = env.reset(sys, jax.random.PRNGKey(0), 0)
-        c = jax.jit(lambda s: env.set_blocks(sys, s, pos, jnp.zeros(1)))(s).data._impl.contact
+    def touching(world):
+        s = env.reset(world, jax.random.PRNGKey(0), 0)
+        c = jax.jit(lambda s: env.set_blocks(world, s, pos, jnp.zeros(1)))(s).data._impl.contact
         hit = np.asarray(c.dist) < 0
         return c.dist.shape[0], sorted(zip(np.asarray(c.geom)[hit].tolist(), np.round(np.asarray(c.dist)[hit], 6)))
     slots, every = touching(env.make(env.EnvConfig(max_geom_pairs=None, max_contact_points=None)))

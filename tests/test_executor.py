@@ -18,7 +18,7 @@ def episode(lanes, chunks):
     """Every lane (vmapped, one program) over the same chunk sequence: actions (B, T, D), ok (B, T), f (B, T, 2)."""
     def one(lane):
         def body(sel, c):
-            sel, a, ok = executor.act(sel, c, lane)
+            sel, a, ok = executor.select(sel, c, lane)
             return sel, (a, ok, sel.f)
         return jax.lax.scan(body, executor.init(K), chunks)[1]
     return jax.vmap(one)(lanes)
@@ -77,7 +77,7 @@ def test_a_nan_chunk_is_reported_not_hidden():
 def test_lanes_defaults_are_the_papers_pte():
     lane = executor.lanes([3, 4], 0.05)
     assert lane.sched.tolist() == [0, 0] and lane.mode.tolist() == [0, 0] and lane.f.tolist() == [[3, 3], [4, 4]]
-    assert lane.p.shape == (2, len(schedules.PARAMS))
+    assert lane.params.shape == (2, len(schedules.PARAMS))
 
 
 @pytest.mark.parametrize("kw, msg", [

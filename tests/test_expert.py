@@ -122,13 +122,13 @@ def test_expert_step_records_the_clean_action_and_executes_the_perturbed_one(sin
     the env gets that plus the noise; without noise it gets the record itself."""
     p = expert.plan(single_sys, state0, jax.random.PRNGKey(1), expert.ExpertConfig())
     sent = []
-    monkeypatch.setattr(env, "step", lambda sys, s, a: sent.append(a) or s)
+    monkeypatch.setattr(env, "step", lambda world, s, a: sent.append(a) or s)
     noise = jnp.array([[0.03, 0.0, 0.0, 0.0, 0.0, 0.2], [0.0, -0.02, 0.01, 0.1, 0.0, 0.0]])
     s = state0.replace(t=jnp.int32(30))
     drifted = s.replace(data=s.data.replace(qpos=s.data.qpos.at[0].add(0.2)))  # another arm pose, same step
     _, rec = rollout.expert_step(single_sys, p, s, noise)
     _, rec2 = rollout.expert_step(single_sys, p, drifted, noise)
-    clean = expert.act(single_sys, p, s)
+    clean = expert.action(single_sys, p, s)
     np.testing.assert_array_equal(np.asarray(rec["action"]), np.asarray(clean))
     np.testing.assert_array_equal(np.asarray(rec2["action"]), np.asarray(clean))
     np.testing.assert_array_equal(np.asarray(sent[0]), np.asarray(expert.perturb(clean, noise)))
@@ -161,7 +161,7 @@ def test_corrective_label_brings_a_drifted_arm_back(single_sys, state0, env_step
     """Physically: 10 steps executing the plan + 3 cm leave both TCPs ~3 cm off the noise-free run;
     10 steps of the recorded (clean) actions after that bring them back to it within a few mm."""
     p = expert.plan(single_sys, state0, jax.random.PRNGKey(1), expert.ExpertConfig())
-    act = jax.jit(lambda s: expert.act(single_sys, p, s))
+    act = jax.jit(lambda s: expert.action(single_sys, p, s))
     noise = jnp.zeros((2, 6)).at[:, 0].set(0.03)
     tcp = lambda s: np.asarray(s.obs["pose"]).reshape(2, 13)[:, :3]
 

@@ -65,10 +65,10 @@ def test_collected_frames_replay_through_the_env(tmp_path):
                      seconds=0.5, progress=False)
     ds = datasets.load(tmp_path / "d")
     assert list(ds.lengths) == [10] * 4 and ds.manifest["config"]["collector"]["kind"] == "closed_loop"
-    sys = env.make(env.EnvConfig(task="single", image_hw=(16, 16), max_seconds=0.5))
+    world = env.make(env.EnvConfig(task="single", image_hw=(16, 16), max_seconds=0.5))
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     for i in (0, 3):
-        s = reset(sys, jax.random.fold_in(jax.random.PRNGKey(7), i), jnp.int32(i % 4))
+        s = reset(world, jax.random.fold_in(jax.random.PRNGKey(7), i), jnp.int32(i % 4))
         t0 = ds.starts[i]
         np.testing.assert_array_equal(ds.arrays["images"][t0], np.asarray(s.obs["images"]))
         for t in range(9):
@@ -76,4 +76,4 @@ def test_collected_frames_replay_through_the_env(tmp_path):
             pose, want = ds.arrays["pose"][t0 + t], np.asarray(s.obs["pose"])  # the arms move ~1 cm a step
             np.testing.assert_allclose(pose[[0, 1, 2, 13, 14, 15]], want[[0, 1, 2, 13, 14, 15]], atol=1e-4)
             np.testing.assert_allclose(pose, want, atol=1e-3)  # batched and single steps differ by float error
-            s = step(sys, s, jnp.asarray(ds.arrays["action"][t0 + t]))
+            s = step(world, s, jnp.asarray(ds.arrays["action"][t0 + t]))

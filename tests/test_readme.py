@@ -29,10 +29,10 @@ def test_readme_starts_with_the_two_commands():
 @pytest.mark.slow
 def test_quickstart_runs(monkeypatch):
     code = quickstart()
-    assert "steps = sys.cfg.max_steps" in code
+    assert "steps = world.cfg.max_steps" in code
     monkeypatch.chdir(ROOT)
     scope = {}
-    exec(code.replace("steps = sys.cfg.max_steps", "steps = 40").replace("print(", "(lambda *a: None)("), scope)
+    exec(code.replace("steps = world.cfg.max_steps", "steps = 40").replace("print(", "(lambda *a: None)("), scope)
     out = scope["out"]
     assert np.asarray(out["success"]).shape == (4,) and np.asarray(out["ensemble_ok"]).all()
 

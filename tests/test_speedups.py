@@ -46,7 +46,7 @@ def offsets(lanes, chunks):
     """Pose offsets (B, T) of every lane over one chunk sequence, one vmapped program."""
     def one(lane):
         def body(sel, c):
-            sel, _, _ = executor.act(sel, c, lane)
+            sel, _, _ = executor.select(sel, c, lane)
             return sel, sel.f[0]
         return jax.lax.scan(body, executor.init(K), chunks)[1]
     return jax.vmap(one)(lanes)
@@ -101,7 +101,7 @@ def test_calm_cap_grows_with_the_present_spread(d, want):
         c[:, X_R] = sign * d
         state = ensemble.push(state, c)
     f, _ = schedules.offset(state, c, schedules.CALM, 2, 20, jnp.asarray(executor.lanes(
-        [20], 0.05, params={"calm": 0.02, "rise": 25}).p[0]), 0, schedules.FAR)
+        [20], 0.05, params={"calm": 0.02, "rise": 25}).params[0]), 0, schedules.FAR)
     assert int(f) == want
 
 
@@ -206,8 +206,8 @@ def test_settings_parse_into_lanes():
                                  "chunked:n=10", "naive:r=3", "pte:f=10,g=5"]], K)
     assert lane.f.tolist() == [[10, 10], [10, 0], [20, 20], [0, 0], [0, 0], [10, 5]]
     assert lane.sched.tolist() == [0, 0, schedules.GRIP | schedules.SPEED, 0, 0, 0]
-    assert lane.mode.tolist() == [0, 0, 0, 1, 1, 0] and lane.n.tolist()[3:5] == [10, 9] and lane.r.tolist()[3:5] == [1, 3]
-    assert lane.p[2, schedules.PARAMS.index("speed")] == 1.5 and lane.fmin[2] == 2
+    assert lane.mode.tolist() == [0, 0, 0, 1, 1, 0] and lane.query_every.tolist()[3:5] == [10, 9] and lane.stride.tolist()[3:5] == [1, 3]
+    assert lane.params[2, schedules.PARAMS.index("speed")] == 1.5 and lane.fmin[2] == 2
 
 
 @pytest.mark.parametrize("text, msg", [("fast:f=1", "method"), ("pte:q=1", "keys"), ("pte:f=10,g=25", "outside"), ("pte:f=x", "an int"),
@@ -233,7 +233,7 @@ def test_rows_time_successes_and_speedup():
 
 def test_offset_stats_average_before_done():
     hook = speedups.OffsetStats()
-    carry = lambda f, done: SimpleNamespace(ens=SimpleNamespace(f=jnp.array(f)), state=SimpleNamespace(done=jnp.array(done)))
+    carry = lambda f, done: SimpleNamespace(sel=SimpleNamespace(f=jnp.array(f)), state=SimpleNamespace(done=jnp.array(done)))
     h = hook.init(None, carry([0, 0], False))
     for f, done in [([4, 2], False), ([6, 2], True), ([20, 20], True)]:  # the step that finished counts, later ones not
         h, _ = hook.update(None, h, carry(f, done))

@@ -139,7 +139,7 @@ def test_grip_offset_takes_grippers_from_its_own_f():
     lane = lambda f: one_lane(f)
     ens_a, (ens_b, ens_c) = executor.init(k), (ensemble.init(k, 26),) * 2
     for c in chunks:
-        ens_a, a, ok = executor.act(ens_a, c, lane([10, 0]))
+        ens_a, a, ok = executor.select(ens_a, c, lane([10, 0]))
         ens_b, pose_ref, _ = ensemble.step(ens_b, c, 10, 0.05)
         ens_c, grip_ref, _ = ensemble.step(ens_c, c, 0, 0.05)
     grips = list(executor.GRIPS)
@@ -150,7 +150,7 @@ def test_grip_offset_takes_grippers_from_its_own_f():
 
 def test_non_finite_action_is_reported():
     k = 25
-    ens, a, ok = executor.act(executor.init(k), np.full((k, 26), np.nan, np.float32),
+    ens, a, ok = executor.select(executor.init(k), np.full((k, 26), np.nan, np.float32),
                               one_lane([0, 0]))
     assert not bool(ok)
 

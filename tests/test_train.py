@@ -25,7 +25,7 @@ from ptejax.policies import act, saved
 from ptejax.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
-CFG = act.preset("tiny", state_dim=7, image_hw=(16, 16), **act.runtime("new", bf16=False))
+CFG = act.preset("tiny", state_dim=7, image_hw=(16, 16), **act.runtime("fused", bf16=False))
 OCFG = optim.AdamWConfig(lr=2e-3, warmup_steps=10, total_steps=150)
 TCFG = train.TrainConfig(steps=150, batch=16, log_every=10, ckpt_every=1000)
 
@@ -398,7 +398,7 @@ def test_warm_start_continues_from_a_policy(full_run, dataset, tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="d_model"):
         saved.warm_start(tmp_path / "saved.npz", dataclasses.replace(cfg, d_model=48))
     p, _ = saved.warm_start(tmp_path / "saved.npz", cfg)  # runtime fields (dtype, conv) may differ
-    _ = saved.warm_start(tmp_path / "saved.npz", dataclasses.replace(cfg, **act.runtime("old", bf16=True)))
+    _ = saved.warm_start(tmp_path / "saved.npz", dataclasses.replace(cfg, **act.runtime("reference", bf16=True)))
     for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(p)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     with pytest.raises(checkpoint.CheckpointError, match="state_dim"):  # a state input of another size
@@ -432,7 +432,7 @@ def batch_of(cfg, n=4, seed=0):
 
 
 @pytest.mark.slow
-def test_new_step_gives_the_old_loss_and_gradients():
+def test_fused_step_gives_the_reference_loss_and_gradients():
     """Same params and batch: float32 new == old to rounding; bf16 new (bf16 activations) close to bf16 old."""
     base = act.preset("tiny", state_dim=7, image_hw=(16, 16), dropout=0.0)
     params = act.init(jax.random.PRNGKey(0), base)
@@ -441,10 +441,10 @@ def test_new_step_gives_the_old_loss_and_gradients():
     grad = lambda cfg: jax.value_and_grad(lambda p: train.loss_fn(p, cfg, batch, jax.random.PRNGKey(1))[0])(params)
     out = jax.jit(lambda: {f"{s}_{bf}": grad(cfg) for (s, bf), cfg in variants.items()})()
     flat = lambda g: np.concatenate([np.ravel(x) for x in jax.tree.leaves(g)])
-    (l_old, g_old), (l_new, g_new) = out["old_False"], out["new_False"]
+    (l_old, g_old), (l_new, g_new) = out["reference_False"], out["fused_False"]
     np.testing.assert_allclose(l_new, l_old, rtol=1e-5)
     np.testing.assert_allclose(flat(g_new), flat(g_old), rtol=1e-3, atol=1e-6)
-    (l_old16, g_old16), (l_new16, g_new16) = out["old_True"], out["new_True"]
+    (l_old16, g_old16), (l_new16, g_new16) = out["reference_True"], out["fused_True"]
     for l16 in (l_old16, l_new16):
         assert abs(float(l16) - float(l_old)) < 0.02 * float(l_old)
     for g in (g_old16, g_new16):  # both bf16 steps' gradients point where the float32 one does
@@ -465,12 +465,12 @@ def matmul_dtypes(cfg) -> collections.Counter:
 
 
 @pytest.mark.slow
-def test_new_bf16_step_runs_the_backward_matmuls_in_bf16():
+def test_fused_bf16_step_runs_the_backward_matmuls_in_bf16():
     """The old bf16 step's backward matmuls take float32 cotangents (TF32 GEMMs on a GPU); the new one's
     only those of its two float32 output layers (action head, mu/logvar: dx and dw each)."""
     f32 = lambda ops: sum(n for (op, lhs, rhs), n in ops.items() if "f32" in (lhs, rhs))
-    old = matmul_dtypes(dataclasses.replace(CFG, **act.runtime("old", bf16=True)))
-    new = matmul_dtypes(dataclasses.replace(CFG, **act.runtime("new", bf16=True)))
+    old = matmul_dtypes(dataclasses.replace(CFG, **act.runtime("reference", bf16=True)))
+    new = matmul_dtypes(dataclasses.replace(CFG, **act.runtime("fused", bf16=True)))
     assert f32(old) > 30 and f32(new) <= 4, (old, new)
     assert sum(new.values()) > 30  # the bf16 ones are there
 
@@ -542,13 +542,13 @@ def test_train_bench_job_on_cpu(tmp_path):
     """jobs/train_bench.sh end to end with tiny sizes: peak, parallel compiles, timed rows, the table."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OUT": str(tmp_path / "out"), "R": str(tmp_path / "r"),
            "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",  # `python` is this interpreter
-           "ROWS": "tiny:cnn:8:new:n2:state tiny:cnn:8:old:state", "STEPS": "4", "PEAK_N": "128", "J": "2",
+           "ROWS": "tiny:cnn:8:fused:n2:state tiny:cnn:8:reference:state", "STEPS": "4", "PEAK_N": "128", "J": "2",
            "EXTRA": "--episodes 4 --t-max 30", "DEADLINE": "1500", "LIMIT": "700"}
     res = subprocess.run(["bash", "jobs/train_bench.sh"], cwd=ROOT, env=env, capture_output=True, text=True,
                          timeout=1800)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     rows = {r["name"]: r for r in csv.DictReader(open(tmp_path / "r" / "table.csv"))}
-    assert set(rows) == {"tiny-cnn-8-new-n2-state", "tiny-cnn-8-old-state"}
+    assert set(rows) == {"tiny-cnn-8-fused-n2-state", "tiny-cnn-8-reference-state"}
     for r in rows.values():
         assert float(r["samples_per_s"]) > 0 and float(r["analytic_gflop_per_step"]) > 0
         assert float(r["compile_s_cold"]) > 0 and np.isfinite(float(r["mfu"]))

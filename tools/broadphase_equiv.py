@@ -6,9 +6,9 @@ from ptejax.closedloop import rollout
 task, B, k = _s.argv[1], int(_s.argv[2]), int(_s.argv[3])
 res = {}
 for name, mgp in (("all", None), (f"k{k}", k)):
-    sys = env.make(env.EnvConfig(task=task, max_geom_pairs=mgp))
+    world = env.make(env.EnvConfig(task=task, max_geom_pairs=mgp))
     keys = jax.random.split(jax.random.PRNGKey(7), B); conds = jnp.arange(B) % 4
-    fin, recs = rollout.expert_episodes(sys, keys, conds, sys.cfg.max_steps, expert.ExpertConfig.for_task(task))
+    fin, recs = rollout.expert_episodes(world, keys, conds, world.cfg.max_steps, expert.ExpertConfig.for_task(task))
     pos = np.asarray(recs["obs"]["state"])  # (B, T, D)
     res[name] = dict(success=np.asarray(fin.success), t=np.asarray(fin.success_t) if hasattr(fin, "success_t") else None, state=pos)
     print(name, "success", res[name]["success"].mean(), flush=True)

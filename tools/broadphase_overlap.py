@@ -3,8 +3,8 @@ import sys as _s
 import jax, jax.numpy as jnp, numpy as np
 from ptejax.sim import env, expert
 task = _s.argv[1]; B = int(_s.argv[2])
-sys = env.make(env.EnvConfig(task=task))
-m = sys.model
+world = env.make(env.EnvConfig(task=task))
+m = world.model
 g1, g2 = np.asarray(m.pair_geom1), np.asarray(m.pair_geom2)
 rb = np.asarray(m.geom_rbound)
 def count(d):
@@ -12,11 +12,11 @@ def count(d):
     return jnp.sum(dist < 0), jnp.sum(d._impl.contact.dist < 0)
 def episode(key, cond):
     kr, kp = jax.random.split(key)
-    st = env.reset(sys, kr, cond); plan = expert.plan(sys, st, kp, expert.ExpertConfig.for_task(task))
+    st = env.reset(world, kr, cond); plan = expert.plan(world, st, kp, expert.ExpertConfig.for_task(task))
     def body(st, _):
-        st = env.step(sys, st, expert.act(sys, plan, st))
+        st = env.step(world, st, expert.action(world, plan, st))
         return st, count(st.data)
-    st, (n, a) = jax.lax.scan(body, st, None, length=sys.cfg.max_steps)
+    st, (n, a) = jax.lax.scan(body, st, None, length=world.cfg.max_steps)
     return st.success, n, a
 f = jax.jit(jax.vmap(episode))
 succ, n, a = f(jax.random.split(jax.random.PRNGKey(1), B), jnp.arange(B) % 4)

@@ -62,8 +62,8 @@ def main():
     rows, curves = [], {}
     for text, (hw, s) in zip(args.settings, settings):
         t0 = time.time()
-        sys = env.make(env.EnvConfig(task="single", image_hw=hw, image_supersample=s))
-        images, state = probe.frames(sys, keys)
+        world = env.make(env.EnvConfig(task="single", image_hw=hw, image_supersample=s))
+        images, state = probe.frames(world, keys)
         xy = state[:, :2]
         t_render = time.time() - t0
         res = probe.fit(jax.random.PRNGKey(args.seed + 1), pcfg, images[:args.resets], xy[:args.resets],

@@ -20,11 +20,11 @@ from ptejax.util import cli, io
 from ptejax.sim import control, env
 
 
-def make_runner(sys: env.Sys, batch: int, steps: int):
+def make_runner(world: env.World, batch: int, steps: int):
     """Jitted key -> (final states, per-step count of envs with a non-finite qpos/qvel)."""
     def body(states, key):
         actions = jax.vmap(control.random_action)(jax.random.split(key, batch))  # (B, 26)
-        states = jax.vmap(lambda s, a: env.step(sys, s, a))(states, actions)
+        states = jax.vmap(lambda s, a: env.step(world, s, a))(states, actions)
         finite = jnp.isfinite(states.data.qpos).all(-1) & jnp.isfinite(states.data.qvel).all(-1)  # (B,)
         return states, jnp.sum(~finite)
 
@@ -32,7 +32,7 @@ def make_runner(sys: env.Sys, batch: int, steps: int):
     def run(key):
         k_reset, k_steps = jax.random.split(key)
         conds = jnp.arange(batch) % len(env.CONDITIONS)
-        states = jax.vmap(lambda k, c: env.reset(sys, k, c))(jax.random.split(k_reset, batch), conds)
+        states = jax.vmap(lambda k, c: env.reset(world, k, c))(jax.random.split(k_reset, batch), conds)
         return jax.lax.scan(body, states, jax.random.split(k_steps, steps))
     return run
 
@@ -45,9 +45,9 @@ def main():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/random_actions.json")
     args = p.parse_args()
-    sys = env.make(env.EnvConfig(task=args.task))
+    world = env.make(env.EnvConfig(task=args.task))
     t0 = time.time()
-    final, bad = make_runner(sys, args.batch, args.steps)(jax.random.PRNGKey(args.seed))
+    final, bad = make_runner(world, args.batch, args.steps)(jax.random.PRNGKey(args.seed))
     bad = np.asarray(bad)
     wall = time.time() - t0
     res = {"config": vars(args), "batched_steps": args.batch * args.steps, "nonfinite_env_steps": int(bad.sum()),

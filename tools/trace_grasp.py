@@ -40,14 +40,14 @@ def main():
     bad = [f for f in args.f if not 0 <= f < act_cfg.chunk]
     if bad:
         p.error(f"--f {bad}: allowed [0, {act_cfg.chunk}) (the policy's chunk)")
-    sys = env.make(env.EnvConfig(task=args.task, **act_cfg.env_images))
+    world = env.make(env.EnvConfig(task=args.task, **act_cfg.env_images))
     lanes = [(v, f, e) for v in args.variants for f in args.f for e in range(args.episodes)]
     fs = np.array([[f, 0 if v == "grip_now" else f] for v, f, _ in lanes])
     keys = sweep.episode_keys(args.seed, np.array([e for *_, e in lanes]))
-    out = rollout.policy_episodes(sys, rollout.PolicySpec(act_cfg=act_cfg), params, norm, keys, np.zeros(len(lanes), int),
+    out = rollout.policy_episodes(world, rollout.PolicySpec(act_cfg=act_cfg), params, norm, keys, np.zeros(len(lanes), int),
                                   executor.lanes(fs, 0.05), args.steps, hook=grasp_trace.GraspTrace())
     recs = jax.tree.map(np.asarray, out["trace"])
-    rows = [{"variant": v, "f": f, "episode": e, **grasp_trace.summarise(jax.tree.map(lambda x: x[i], recs), sys.cfg.ctrl_dt)}
+    rows = [{"variant": v, "f": f, "episode": e, **grasp_trace.summarise(jax.tree.map(lambda x: x[i], recs), world.cfg.ctrl_dt)}
             for i, (v, f, e) in enumerate(lanes)]
     print(f"{'variant':8s} {'f':>3s} {'ep':>3s} {'close cmd t':>11s} {'TCP above grasp':>15s} "
           f"{'target above':>12s} {'TCP xy off':>10s} {'peak v':>8s} {'lifted':>6s} {'success':>7s}")

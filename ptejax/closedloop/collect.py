@@ -22,17 +22,17 @@ from ptejax.closedloop import rollout
 IMAGE_HW = (48, 64)  # per-eye (H, W) of the stored images by default
 
 
-def collect_batch(sys, ecfg, seed: int, start: int, batch: int):
+def collect_batch(world, ecfg, seed: int, start: int, batch: int):
     """Episodes start .. start+batch-1: (episodes dict of (B, T, ...), lengths, seeds, success)."""
     ids = np.arange(start, start + batch)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.asarray(ids))
-    final, recs = rollout.expert_episodes(sys, keys, jnp.asarray(ids % 4), sys.cfg.max_steps, ecfg)
+    final, recs = rollout.expert_episodes(world, keys, jnp.asarray(ids % 4), world.cfg.max_steps, ecfg)
     obs = recs["obs"]
     episodes = {"pose": obs["pose"], "state": obs["state"], "action": recs["action"]}
     if "images" in obs:
         episodes["images"] = obs["images"]
     episodes = {k: np.asarray(v) for k, v in episodes.items()}
-    lengths = np.minimum(np.asarray(recs["plan_steps"]), sys.cfg.max_steps)
+    lengths = np.minimum(np.asarray(recs["plan_steps"]), world.cfg.max_steps)
     return episodes, lengths, ids, np.asarray(final.success)
 
 
@@ -54,7 +54,7 @@ def collect(out, task: str, episodes: int, seed: int = 0, batch: int = 256, imag
     cfg = env.EnvConfig(task=task, image_hw=None if image_hw is None else tuple(image_hw), max_seconds=seconds,
                         image_supersample=supersample, block_order=block_order)
     ecfg = ecfg or expert.ExpertConfig.for_task(task)
-    sys = env.make(cfg)
+    world = env.make(cfg)
     settings = {"task": task, "episodes": episodes, "seed": seed, "batch": batch, "image_hw": cfg.image_hw,
                 "image_supersample": cfg.image_supersample, "expert": dataclasses.asdict(ecfg), "seconds": seconds}
     writer = datasets.DatasetWriter(out, {"collector": settings, **(extra_config or {}), "env": repr(cfg),
@@ -65,7 +65,7 @@ def collect(out, task: str, episodes: int, seed: int = 0, batch: int = 256, imag
     kept = dropped = 0
     for start in tqdm(range(0, episodes, batch), desc="collect", unit="batch", disable=not progress):
         n = min(batch, episodes - start)
-        eps, lengths, seeds, ok = collect_batch(sys, ecfg, seed, start, n)
+        eps, lengths, seeds, ok = collect_batch(world, ecfg, seed, start, n)
         dropped += int((~ok).sum())
         if ok.any():
             writer.add({k: v[ok] for k, v in eps.items()}, lengths[ok], seeds[ok])

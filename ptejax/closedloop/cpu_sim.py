@@ -152,7 +152,7 @@ def observe(sim: Sim) -> dict:
 def policy_action(spec, params, norm, lane, ens, prev: dict, cur: dict):
     """One device call per control step: ACT on (t-1, t) and the action selection: (ens, action, ok)."""
     chunk = act.infer(params, spec.act_cfg, norm, rollout.history(prev, cur))
-    return executor.act(ens, chunk, lane, newest_first=spec.newest_first)
+    return executor.select(ens, chunk, lane, newest_first=spec.newest_first)
 
 
 def run_policy(sim: Sim, spec, params, norm, lane, steps: int) -> dict:

@@ -14,7 +14,7 @@ from ptejax.pte import executor
 from ptejax.closedloop import rollout, sweep
 
 
-def closed_loop(sys, spec, params, norm, episodes: int, seed: int, steps: int, f: int = 0, m: float = 0.05) -> dict:
+def closed_loop(world, spec, params, norm, episodes: int, seed: int, steps: int, f: int = 0, m: float = 0.05) -> dict:
     """Run `episodes` (a multiple of 4) episodes at offset f; success rate, its Wilson interval, per condition.
 
     Returns {"episodes", "successes", "success", "success_lo", "success_hi", "success_time_s" (mean
@@ -24,7 +24,7 @@ def closed_loop(sys, spec, params, norm, episodes: int, seed: int, steps: int, f
         raise ValueError(f"episodes={episodes}: expected a positive multiple of 4 (the four conditions in equal shares)")
     ids = np.arange(episodes)
     conds = sweep.conditions(ids, "all")
-    out = rollout.policy_episodes(sys, spec, params, norm, sweep.episode_keys(seed, ids), conds,
+    out = rollout.policy_episodes(world, spec, params, norm, sweep.episode_keys(seed, ids), conds,
                                   executor.lanes(np.full(episodes, f), m), steps)
     ok = np.asarray(out["success"]).astype(bool)
     times = np.asarray(out["success_time"])[ok]
@@ -44,12 +44,12 @@ def make_eval_fn(task: str, act_cfg, episodes: int, seed: int = 0, max_seconds: 
     ecfg = env.EnvConfig(task=task, **act_cfg.env_images, max_seconds=max_seconds)
     if act_cfg.use_state and act_cfg.state_dim != ecfg.state_dim:
         raise ValueError(f"the model reads a state of {act_cfg.state_dim} numbers; task {task!r} gives {ecfg.state_dim}")
-    sys = env.make(ecfg)
+    world = env.make(ecfg)
     spec = rollout.PolicySpec(act_cfg=act_cfg)
 
     def eval_fn(params, cfg, norm, step):
         if cfg != act_cfg:
             raise ValueError(f"eval_fn was built for another model config than the one at step {step}")
-        return closed_loop(sys, spec, params, norm, episodes, seed, sys.cfg.max_steps)
+        return closed_loop(world, spec, params, norm, episodes, seed, world.cfg.max_steps)
 
     return eval_fn

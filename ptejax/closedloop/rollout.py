@@ -21,20 +21,20 @@ from ptejax.pte import ensemble, executor
 from ptejax.policies import act, track
 
 
-def expert_step(sys: env.Sys, plan: expert.Plan, state: env.State, noise=None):
+def expert_step(world: env.World, plan: expert.Plan, state: env.State, noise=None):
     """Record the observation and the demonstrator's action, then step. Returns (state, record).
 
     With DART noise (2, 6) the env executes expert.perturb(action, noise) but the record keeps the
     clean action: the plan's pose for this step, computed at the current (perturbed) state; being a
     pose target, it is the action that brings the arm back to the plan (DART's corrective label).
     """
-    action = expert.act(sys, plan, state)
+    action = expert.action(world, plan, state)
     rec = {"obs": state.obs, "action": action, "done": state.done}
     executed = action if noise is None else expert.perturb(action, noise)
-    return env.step(sys, state, executed), rec
+    return env.step(world, state, executed), rec
 
 
-def expert_episode(sys: env.Sys, key: jax.Array, condition, steps: int,
+def expert_episode(world: env.World, key: jax.Array, condition, steps: int,
                    ecfg: expert.ExpertConfig = expert.ExpertConfig()):
     """One demonstrator episode of `steps` control steps: (final state, per-step records).
 
@@ -43,27 +43,27 @@ def expert_episode(sys: env.Sys, key: jax.Array, condition, steps: int,
     "dart" stream (expert.plan_keys), so with it off an episode is the one without it, bit for bit.
     """
     k_reset, k_plan = jax.random.split(key)
-    state = env.reset(sys, k_reset, condition)
-    plan = expert.plan(sys, state, k_plan, ecfg)
-    noise = dart_noise(sys, ecfg, k_plan, steps)  # (steps, 2, 6) or None
-    body = functools.partial(expert_step, sys, plan)
+    state = env.reset(world, k_reset, condition)
+    plan = expert.plan(world, state, k_plan, ecfg)
+    noise = dart_noise(world, ecfg, k_plan, steps)  # (steps, 2, 6) or None
+    body = functools.partial(expert_step, world, plan)
     final, recs = jax.lax.scan(body, state, noise, length=steps)
-    recs["plan_steps"] = jnp.ceil(expert.duration(plan) * sys.cfg.ctrl_hz).astype(jnp.int32)
+    recs["plan_steps"] = jnp.ceil(expert.duration(plan) * world.cfg.ctrl_hz).astype(jnp.int32)
     return final, recs
 
 
-def dart_noise(sys: env.Sys, ecfg: expert.ExpertConfig, k_plan: jax.Array, steps: int):
+def dart_noise(world: env.World, ecfg: expert.ExpertConfig, k_plan: jax.Array, steps: int):
     """The episode's DART noise (steps, 2, 6) from the plan key's "dart" stream, or None when it is off."""
     if not ecfg.dart:
         return None
-    return expert.dart_noise(ecfg, expert.plan_keys(k_plan)["dart"], steps, sys.cfg.ctrl_dt)
+    return expert.dart_noise(ecfg, expert.plan_keys(k_plan)["dart"], steps, world.cfg.ctrl_dt)
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "ecfg"))
-def expert_episodes(sys: env.Sys, keys: jax.Array, conditions: jax.Array, steps: int,
+def expert_episodes(world: env.World, keys: jax.Array, conditions: jax.Array, steps: int,
                     ecfg: expert.ExpertConfig = expert.ExpertConfig()):
     """A batch of demonstrator episodes, keys (B, 2) and conditions (B,)."""
-    run = lambda k, c: expert_episode(sys, k, c, steps, ecfg)
+    run = lambda k, c: expert_episode(world, k, c, steps, ecfg)
     return jax.vmap(run)(keys, conditions)
 
 
@@ -104,7 +104,7 @@ class Carry:
     """What the closed loop carries from one control step to the next (one env)."""
 
     state: env.State
-    ens: ensemble.EnsembleState  # the action selection's state (executor.init)
+    sel: executor.Selection  # the action selection's state (executor.init)
     prev: dict  # the policy's observation at t-1
     ok: jax.Array  # () bool: every action so far was a valid, finite selection
     bias: jax.Array  # (N, 3) added to the block positions the policy reads (a perception error; zeros: none)
@@ -174,20 +174,20 @@ def history(prev: dict, cur: dict) -> dict:
     return jax.tree.map(lambda a, b: jnp.stack([a, b]), prev, cur)
 
 
-def init(sys: env.Sys, spec: PolicySpec, key, condition, start=None, bias=None) -> Carry:
+def init(world: env.World, spec: PolicySpec, key, condition, start=None, bias=None) -> Carry:
     """Reset one env (start = (pos (N, 3), yaw (N,)[, colour (N,)]) overrides the block layout) and an empty
     ensembler; bias (N, 3): the error of the block positions the policy reads (None: none)."""
-    state = env.reset(sys, key, condition)
+    state = env.reset(world, key, condition)
     if start is not None:
-        state = env.set_blocks(sys, state, *start)
-    bias = jnp.zeros((sys.cfg.n_blocks, 3)) if bias is None else jnp.asarray(bias, jnp.float32)
-    first = jnp.full((sys.cfg.n_blocks, env.BLOCK_FEATURES), jnp.nan)
-    trk = None if spec.track is None else track.init(sys.cfg.n_blocks, env.BLOCK_FEATURES, sys.cfg.state_dim)
-    return Carry(state=state, ens=executor.init(spec.act_cfg.chunk),
+        state = env.set_blocks(world, state, *start)
+    bias = jnp.zeros((world.cfg.n_blocks, 3)) if bias is None else jnp.asarray(bias, jnp.float32)
+    first = jnp.full((world.cfg.n_blocks, env.BLOCK_FEATURES), jnp.nan)
+    trk = None if spec.track is None else track.init(world.cfg.n_blocks, env.BLOCK_FEATURES, world.cfg.state_dim)
+    return Carry(state=state, sel=executor.init(spec.act_cfg.chunk),
                  prev=perceive(state.obs, spec.act_cfg, bias), ok=jnp.array(True), bias=bias, first=first, track=trk)
 
 
-def step(sys: env.Sys, spec: PolicySpec, params, norm, lane: executor.Lane, carry: Carry) -> Carry:
+def step(world: env.World, spec: PolicySpec, params, norm, lane: executor.Lane, carry: Carry) -> Carry:
     """One closed-loop control step of one env: observe -> ACT (z = 0) -> action selection -> physics."""
     cur = perceive(carry.state.obs, spec.act_cfg, carry.bias)
     obs, first, trk = history(carry.prev, cur), carry.first, carry.track
@@ -196,8 +196,8 @@ def step(sys: env.Sys, spec: PolicySpec, params, norm, lane: executor.Lane, carr
     if spec.track is not None:
         obs, trk = tracked(params, spec.act_cfg, norm, spec.track, trk, carry.prev, cur)
     chunk = act.infer(params, inner(spec.act_cfg) if spec.reads_estimate else spec.act_cfg, norm, obs)  # (k, 26)
-    ens, a, ok = executor.act(carry.ens, chunk, lane, newest_first=spec.newest_first)
-    return Carry(state=env.step(sys, carry.state, a), ens=ens, prev=cur, ok=carry.ok & ok, bias=carry.bias,
+    sel, a, ok = executor.select(carry.sel, chunk, lane, newest_first=spec.newest_first)
+    return Carry(state=env.step(world, carry.state, a), sel=sel, prev=cur, ok=carry.ok & ok, bias=carry.bias,
                  first=first, track=trk)
 
 
@@ -205,15 +205,15 @@ def step(sys: env.Sys, spec: PolicySpec, params, norm, lane: executor.Lane, carr
 class Hook:
     """Per-step extra work in a rollout (detectors, traces). Subclass and override; hashable (static)."""
 
-    def init(self, sys: env.Sys, carry: Carry):
+    def init(self, world: env.World, carry: Carry):
         """The hook's own state at the start of an episode."""
         return ()
 
-    def update(self, sys: env.Sys, h, carry: Carry):
+    def update(self, world: env.World, h, carry: Carry):
         """After each step: (h, per-step record or None)."""
         return h, None
 
-    def finish(self, sys: env.Sys, h, carry: Carry) -> dict:
+    def finish(self, world: env.World, h, carry: Carry) -> dict:
         """Extra per-episode results."""
         return {}
 
@@ -222,28 +222,28 @@ class Hook:
 class LastObs(Hook):
     """Returns each episode's last pose and privileged state (to compare trajectories, not only outcomes)."""
 
-    def finish(self, sys, h, carry):
+    def finish(self, world, h, carry):
         return {"last_pose": carry.state.obs["pose"], "last_state": carry.state.obs["state"]}
 
 
-def run(sys: env.Sys, spec: PolicySpec, params, norm, lane, carry: Carry, steps: int, hook: Hook = Hook()):
+def run(world: env.World, spec: PolicySpec, params, norm, lane, carry: Carry, steps: int, hook: Hook = Hook()):
     """`steps` closed-loop steps from carry as one lax.scan: (carry, hook state, per-step records)."""
     def body(c, _):
         carry, h = c
-        carry = step(sys, spec, params, norm, lane, carry)
-        h, rec = hook.update(sys, h, carry)
+        carry = step(world, spec, params, norm, lane, carry)
+        h, rec = hook.update(world, h, carry)
         return (carry, h), rec
-    (carry, h), recs = jax.lax.scan(body, (carry, hook.init(sys, carry)), None, length=steps)
+    (carry, h), recs = jax.lax.scan(body, (carry, hook.init(world, carry)), None, length=steps)
     return carry, h, recs
 
 
-def policy_episode(sys: env.Sys, spec: PolicySpec, params, norm, key, condition, lane, steps: int,
+def policy_episode(world: env.World, spec: PolicySpec, params, norm, key, condition, lane, steps: int,
                    start=None, hook: Hook = Hook(), bias=None) -> dict:
     """One closed-loop episode; returns the per-episode outcome dict (and the hook's results)."""
-    carry, h, recs = run(sys, spec, params, norm, lane, init(sys, spec, key, condition, start, bias), steps, hook)
+    carry, h, recs = run(world, spec, params, norm, lane, init(world, spec, key, condition, start, bias), steps, hook)
     trace = {} if recs is None else {"trace": recs}  # (steps, ...) records of a hook that emits them
     return (outcome(carry.state, lane.f, condition) | {"ensemble_ok": carry.ok, "m": lane.m}
-            | hook.finish(sys, h, carry) | trace)
+            | hook.finish(world, h, carry) | trace)
 
 
 def outcome(state: env.State, f, condition) -> dict:
@@ -263,11 +263,11 @@ def shardings(n: int):
 
 
 @functools.partial(jax.jit, static_argnames=("spec", "steps", "hook"))
-def _policy_episodes(sys, spec, params, norm, keys, conditions, lanes, starts, biases, steps, hook):
+def _policy_episodes(world, spec, params, norm, keys, conditions, lanes, starts, biases, steps, hook):
     def run(shared, keys, conditions, lanes, starts, biases):  # one device's lanes
         run_one = lambda k, c, lane, s, b: policy_episode(*shared[:1], spec, *shared[1:], k, c, lane, steps, s, hook, b)
         return jax.vmap(run_one)(keys, conditions, lanes, starts, biases)
-    return distributed.per_device(run)((sys, params, norm), keys, conditions, lanes, starts, biases)  # no cross-device traffic
+    return distributed.per_device(run)((world, params, norm), keys, conditions, lanes, starts, biases)  # no cross-device traffic
 
 
 def check_env(ecfg: env.EnvConfig, act_cfg) -> None:
@@ -277,7 +277,7 @@ def check_env(ecfg: env.EnvConfig, act_cfg) -> None:
         raise ValueError(f"the env renders {got}, but the policy reads {want}")
 
 
-def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditions, lanes: executor.Lane,
+def policy_episodes(world: env.World, spec: PolicySpec, params, norm, keys, conditions, lanes: executor.Lane,
                     steps: int, starts=None, hook: Hook = Hook(), biases=None) -> dict:
     """A flat batch of closed-loop rollouts as ONE program, sharded over all processes' devices.
 
@@ -287,9 +287,9 @@ def policy_episodes(sys: env.Sys, spec: PolicySpec, params, norm, keys, conditio
     count. The lanes are checked once here (f in [0, k), finite m). Returns NumPy, all B lanes on every process.
     """
     executor.check(lanes, spec.act_cfg.chunk)
-    check_env(sys.cfg, spec.act_cfg)
+    check_env(world.cfg, spec.act_cfg)
     shard, repl = shardings(len(np.asarray(conditions)))
     put = lambda x: None if x is None else distributed.put_lanes(jax.tree.map(jnp.asarray, x), shard)
-    sys, params, norm = distributed.put_lanes((sys, params, norm), repl)
-    return distributed.gather(_policy_episodes(sys, spec, params, norm, put(keys), put(conditions), put(lanes),
+    world, params, norm = distributed.put_lanes((world, params, norm), repl)
+    return distributed.gather(_policy_episodes(world, spec, params, norm, put(keys), put(conditions), put(lanes),
                                                put(starts), put(biases), steps, hook))

@@ -24,42 +24,42 @@ def final_box(state: env.State) -> jax.Array:
     return jnp.where(right, 0, jnp.where(left, 1, -1)).astype(jnp.int32)
 
 
-def record(sys: env.Sys, state: env.State, m: metrics.MetricsState) -> dict:
+def record(world: env.World, state: env.State, m: metrics.MetricsState) -> dict:
     """Per-episode outcome: the env's metrics, the failure record and where each block ended."""
     return {"success": state.success, "success_time": state.success_time, "env_failure": state.failure,
             "condition": jnp.where(state.swapped, 1, 0) + jnp.where(state.lights_off, 2, 0),
             "swapped": state.swapped, "block_color": state.block_color, "box": final_box(state),
-            "bad_action": state.bad_action} | metrics.summary(m, state, sys.cfg.ctrl_dt)
+            "bad_action": state.bad_action} | metrics.summary(m, state, world.cfg.ctrl_dt)
 
 
 # ----------------------------------------------------------------------------- expert
 
 
-def _expert_step(sys: env.Sys, mcfg: metrics.MetricsConfig, plan: expert.Plan, carry, noise):
+def _expert_step(world: env.World, mcfg: metrics.MetricsConfig, plan: expert.Plan, carry, noise):
     """One demonstrator step (rollout's, with its DART noise when there is some), then the detectors."""
     state, m = carry
-    state, _ = rollout.expert_step(sys, plan, state, noise)
-    return (state, metrics.update(mcfg, sys, m, state)), None
+    state, _ = rollout.expert_step(world, plan, state, noise)
+    return (state, metrics.update(mcfg, world, m, state)), None
 
 
-def expert_episode(sys: env.Sys, key, condition, steps: int, ecfg: expert.ExpertConfig,
+def expert_episode(world: env.World, key, condition, steps: int, ecfg: expert.ExpertConfig,
                    mcfg: metrics.MetricsConfig) -> dict:
     """One demonstrator episode (the same keys give the same episode as rollout.expert_episode, DART too)."""
     k_reset, k_plan = jax.random.split(key)
-    state = env.reset(sys, k_reset, condition)
-    plan = expert.plan(sys, state, k_plan, ecfg)
-    noise = rollout.dart_noise(sys, ecfg, k_plan, steps)  # (steps, 2, 6) or None
-    body = functools.partial(_expert_step, sys, mcfg, plan)
-    (state, m), _ = jax.lax.scan(body, (state, metrics.init(sys.cfg.n_blocks)), noise, length=steps)
-    return record(sys, state, m) | {"plan_s": expert.duration(plan)}
+    state = env.reset(world, k_reset, condition)
+    plan = expert.plan(world, state, k_plan, ecfg)
+    noise = rollout.dart_noise(world, ecfg, k_plan, steps)  # (steps, 2, 6) or None
+    body = functools.partial(_expert_step, world, mcfg, plan)
+    (state, m), _ = jax.lax.scan(body, (state, metrics.init(world.cfg.n_blocks)), noise, length=steps)
+    return record(world, state, m) | {"plan_s": expert.duration(plan)}
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "ecfg", "mcfg"))
-def expert_episodes(sys: env.Sys, keys, conditions, steps: int,
+def expert_episodes(world: env.World, keys, conditions, steps: int,
                     ecfg: expert.ExpertConfig = expert.ExpertConfig(),
                     mcfg: metrics.MetricsConfig = metrics.MetricsConfig()) -> dict:
     """A batch of demonstrator episodes with failure records: keys (B, 2), conditions (B,)."""
-    return jax.vmap(lambda k, c: expert_episode(sys, k, c, steps, ecfg, mcfg))(keys, conditions)
+    return jax.vmap(lambda k, c: expert_episode(world, k, c, steps, ecfg, mcfg))(keys, conditions)
 
 
 # ----------------------------------------------------------------------------- policy
@@ -71,18 +71,18 @@ class Detectors(rollout.Hook):
 
     mcfg: metrics.MetricsConfig = metrics.MetricsConfig()
 
-    def init(self, sys, carry):
-        return metrics.init(sys.cfg.n_blocks)
+    def init(self, world, carry):
+        return metrics.init(world.cfg.n_blocks)
 
-    def update(self, sys, h, carry):
-        return metrics.update(self.mcfg, sys, h, carry.state), None
+    def update(self, world, h, carry):
+        return metrics.update(self.mcfg, world, h, carry.state), None
 
-    def finish(self, sys, h, carry):
-        return record(sys, carry.state, h)
+    def finish(self, world, h, carry):
+        return record(world, carry.state, h)
 
 
-def policy_episodes(sys: env.Sys, spec: rollout.PolicySpec, params, norm, keys, conditions, lanes, steps: int,
+def policy_episodes(world: env.World, spec: rollout.PolicySpec, params, norm, keys, conditions, lanes, steps: int,
                     mcfg: metrics.MetricsConfig = metrics.MetricsConfig(), starts=None) -> dict:
     """rollout.policy_episodes with the failure detectors: one record per episode (see `record`)."""
-    return rollout.policy_episodes(sys, spec, params, norm, keys, conditions, lanes, steps, starts,
+    return rollout.policy_episodes(world, spec, params, norm, keys, conditions, lanes, steps, starts,
                                    hook=Detectors(mcfg))

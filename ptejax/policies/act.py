@@ -23,7 +23,7 @@ Weights are float32. Runtime fields choose how the same function runs (ptejax/nn
 (LayerNorm, softmax, the residual stream, the output layers (action head, mu/logvar) and the loss
 stay float32), `conv_impl` the convolutions,
 `fuse_qkv` one matmul for the q, k, v projections, `scan_layers` a lax.scan over each stack's
-layers. `runtime("old" | "new", bf16)` gives the two steps the benchmark compares.
+layers. `runtime("reference" | "fused", bf16)` gives the two steps the benchmark compares.
 """
 
 import dataclasses
@@ -180,18 +180,18 @@ class ACTConfig:
 
 
 RUNTIME_FIELDS = ("matmul_dtype", "act_dtype", "conv_impl", "fuse_qkv", "scan_layers", "attn_impl")  # how it runs, not what it computes
-STEPS = ("old", "new")
+STEPS = ("reference", "fused")  # the original step, and the fused one (bf16 activations, unrolled stacks, fused q/k/v)
 
 
-def runtime(step: str = "new", bf16: bool = False, fused_attention: bool = False) -> dict:
-    """Runtime field overrides of the "old" step (the original) or the "new" one, in bf16 or float32.
+def runtime(step: str = "fused", bf16: bool = False, fused_attention: bool = False) -> dict:
+    """Runtime field overrides of the "reference" step (the original) or the "fused" one, in bf16 or float32.
 
-    fused_attention (a GPU): the new bf16 step's attention by cuDNN's fused kernel (1.10x the base step
+    fused_attention (a GPU): the fused bf16 step's attention by cuDNN's fused kernel (1.10x the base step
     on an H100, experiments/RESULTS.md); elsewhere it has no effect."""
     if step not in STEPS:
         raise ValueError(f"step={step!r}; expected one of {STEPS}")
     dtype = "bfloat16" if bf16 else "float32"
-    if step == "old":
+    if step == "reference":
         return {"matmul_dtype": dtype, "act_dtype": "float32", "conv_impl": "lax", "fuse_qkv": False,
                 "scan_layers": False}
     # Stacks unrolled: on an H100 the lax.scan over layers cost the base step 10 ms of 38 (copies of the

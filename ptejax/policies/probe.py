@@ -46,17 +46,17 @@ def parse_setting(text: str) -> tuple:
                          f"({e})") from None
 
 
-def frames(sys: env.Sys, keys: jax.Array, batch: int = 64, arm_jitter: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def frames(world: env.World, keys: jax.Array, batch: int = 64, arm_jitter: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Reset images (B, 3, H, 2W, 3) uint8 and privileged states (B, S) of episodes keys (B, 2); condition i % 4.
 
     arm_jitter (rad) > 0 poses each arm joint uniformly within that of its home angle (keys folded with 1), so
     the arms are in view elsewhere than at home. The first block's (x, y) is state[:, :2]."""
     def reset(k, c):
-        state = env.reset(sys, k, c)
+        state = env.reset(world, k, c)
         if arm_jitter:
             q = state.q_ref + jax.random.uniform(jax.random.fold_in(k, 1), state.q_ref.shape, minval=-arm_jitter,
                                                  maxval=arm_jitter)
-            state = env.set_arms(sys, state, q)
+            state = env.set_arms(world, state, q)
         return state.obs["images"], state.obs["state"]
     one = jax.jit(jax.vmap(reset))
     out = [one(keys[i:i + batch], jnp.arange(i, i + len(keys[i:i + batch])) % 4) for i in range(0, len(keys), batch)]

@@ -39,10 +39,10 @@ class Lane:
     m: jax.Array  # () float32: the ensemble's weight slope (paper: 0.05)
     sched: jax.Array  # () int32: adaptive caps on f (bits schedules.GRIP, SPREAD, SPEED, CALM); 0: fixed f
     fmin: jax.Array  # () int32: the smallest adaptive pose offset
-    p: jax.Array  # (len(schedules.PARAMS),) float32: the schedule's parameters
+    params: jax.Array  # (len(schedules.PARAMS),) float32: the schedule's parameters
     mode: jax.Array  # () int32: PTE or CHUNKED
-    n: jax.Array  # () int32: chunked: steps between policy queries
-    r: jax.Array  # () int32: chunked: stride through the chunk (1: plain chunked execution)
+    query_every: jax.Array  # () int32: chunked: steps between policy queries
+    stride: jax.Array  # () int32: chunked: stride through the chunk (1: plain chunked execution)
 
 
 @jax.tree_util.register_dataclass
@@ -85,8 +85,8 @@ def lanes(fs, ms, grip_fs=None, *, sched=0, fmin=0, params=None, mode=PTE, n=1, 
         raise ValueError(f"schedule parameters {unknown}: allowed {list(schedules.PARAMS)}")
     p = np.stack([_column(params.get(k, schedules.DEFAULTS[k]), b, np.float32) for k in schedules.PARAMS], axis=1)
     i32 = lambda x: _column(x, b, np.int32)
-    return Lane(f=fs.astype(np.int32), m=_column(ms, b, np.float32), sched=i32(sched), fmin=i32(fmin), p=p,
-                mode=i32(mode), n=i32(n), r=i32(r))
+    return Lane(f=fs.astype(np.int32), m=_column(ms, b, np.float32), sched=i32(sched), fmin=i32(fmin), params=p,
+                mode=i32(mode), query_every=i32(n), stride=i32(r))
 
 
 def check(lane: Lane, k: int) -> None:
@@ -97,14 +97,14 @@ def check(lane: Lane, k: int) -> None:
         raise ValueError(f"f values {bad} are outside the allowed range [0, {k}) (k = the policy's chunk)")
     if not np.all(np.isfinite(m)):
         raise ValueError(f"m = {m[~np.isfinite(m)][0]}: the ensemble weight slope must be a finite number")
-    sched, fmin, p = np.asarray(lane.sched), np.asarray(lane.fmin), np.asarray(lane.p)
+    sched, fmin, p = np.asarray(lane.sched), np.asarray(lane.fmin), np.asarray(lane.params)
     if np.any((sched < 0) | (sched > schedules.ALL)):
         raise ValueError(f"sched {sorted(set(sched.ravel().tolist()))}: allowed bit masks of {schedules.NAMES}")
     if np.any((fmin < 0) | (fmin > f[..., 0])):
         raise ValueError(f"fmin {sorted(set(fmin.ravel().tolist()))}: allowed 0 <= fmin <= f (the largest offset)")
     if not np.all(np.isfinite(p)) or np.any(p < 0):
         raise ValueError(f"schedule parameters {p[~np.isfinite(p) | (p < 0)][:3].tolist()}: must be finite and >= 0")
-    mode, n, r = np.asarray(lane.mode), np.asarray(lane.n), np.asarray(lane.r)
+    mode, n, r = np.asarray(lane.mode), np.asarray(lane.query_every), np.asarray(lane.stride)
     if np.any((mode != PTE) & (mode != CHUNKED)):
         raise ValueError(f"mode {sorted(set(mode.ravel().tolist()))}: allowed {PTE} (PTE) or {CHUNKED} (chunked)")
     if np.any((n < 1) | (r < 1) | (r * (n - 1) > k - 1)):
@@ -119,25 +119,25 @@ def init(k: int) -> Selection:
                      since=jnp.full((), schedules.FAR, jnp.int32))
 
 
-def act(sel: Selection, chunk, lane: Lane, *, newest_first: bool = True):
+def select(sel: Selection, chunk, lane: Lane, *, newest_first: bool = True):
     """Push this step's chunk (k, 26) and select the action: (sel, action (26,), ok () bool).
 
     ok is False where the ensembler had nothing to give (f clipped, no chunk) or the action is not
     finite (a NaN slope or chunk), so a bad lane is reported rather than silently patched by the env.
     """
     ens = ensemble.push(sel.ens, chunk)
-    f, since = schedules.offset(ens, chunk, lane.sched, lane.fmin, lane.f[0], lane.p, sel.f[0], sel.since)
+    f, since = schedules.offset(ens, chunk, lane.sched, lane.fmin, lane.f[0], lane.params, sel.f[0], sel.since)
     f_grip = jnp.where(lane.sched == 0, lane.f[1], jnp.minimum(f, lane.f[1]))
     a, ok = ensemble.action(ens, f, lane.m, newest_first=newest_first)
     a_grip, ok_grip = ensemble.action(ens, f_grip, lane.m, newest_first=newest_first)
     grips = jnp.array(GRIPS)
     a = a.at[grips].set(a_grip[grips])
     # chunked: a fresh chunk every n steps, action r i of it at the i-th step after the query
-    i = sel.age % lane.n
+    i = sel.age % lane.query_every
     held = jnp.where(i == 0, chunk, sel.held)
-    a_chunk = held[jnp.minimum(lane.r * i, chunk.shape[0] - 1)]
+    a_chunk = held[jnp.minimum(lane.stride * i, chunk.shape[0] - 1)]
     chunked = lane.mode == CHUNKED
-    lead = (lane.r - 1) * i
+    lead = (lane.stride - 1) * i
     sel = Selection(ens=ens, held=held, age=sel.age + 1, since=since,
                     f=jnp.where(chunked, jnp.stack([lead, lead]), jnp.stack([f, f_grip])).astype(jnp.int32))
     a = jnp.where(chunked, a_chunk, a)

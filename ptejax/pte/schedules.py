@@ -31,7 +31,7 @@ from ptejax.pte import ensemble
 GRIP, SPREAD, SPEED, CALM = 1, 2, 4, 8
 NAMES = {"grip": GRIP, "spread": SPREAD, "speed": SPEED, "calm": CALM}
 ALL = GRIP | SPREAD | SPEED | CALM
-PARAMS = ("margin", "hold", "grip_thr", "spread", "speed", "rise", "calm")  # Lane.p, in this order
+PARAMS = ("margin", "hold", "grip_thr", "spread", "speed", "rise", "calm")  # Lane.params, in this order
 DEFAULTS = {"margin": 2.0, "hold": 3.0, "grip_thr": 0.1, "spread": 0.03, "speed": 1.0, "rise": 1.0, "calm": 0.03}
 POS = (0, 1, 2, control.POSE_DIM, control.POSE_DIM + 1, control.POSE_DIM + 2)  # TCP positions, both arms
 GRIPS = (control.POSE_DIM - 1, control.ACTION_DIM - 1)  # the two grip channels of an action

@@ -1,6 +1,6 @@
 """The bimanual block-sorting environment: functional, unbatched, MJX physics.
 
-`sys = make(EnvConfig(...))`, `state = reset(sys, key)`, `state = step(sys, state, action)`;
+`world = make(EnvConfig(...))`, `state = reset(world, key)`, `state = step(world, state, action)`;
 `jax.vmap` over keys / states for batches. Control runs at `ctrl_hz`; physics substeps
 and the pose controller (ptejax.sim.control) run inside `step`.
 """
@@ -27,7 +27,7 @@ from ptejax.sim.tasks import BLUE, FAILURES, YELLOW, box_side, side_sign  # noqa
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["model", "home_qpos", "rgba"],
                    meta_fields=["cfg", "idx"])
 @dataclasses.dataclass(frozen=True)
-class Sys:
+class World:
     """Everything constant during an episode: the MJX model (pytree) and static ids."""
 
     model: mjx.Model
@@ -103,7 +103,7 @@ def _home_qpos(model: mujoco.MjModel, idx: scene.Index, height: float) -> np.nda
 
 
 @functools.lru_cache(maxsize=None)
-def make(cfg: EnvConfig = EnvConfig()) -> Sys:
+def make(cfg: EnvConfig = EnvConfig()) -> World:
     """Compile the scene for cfg.task and put it on the device."""
     model = scene.build(cfg.n_blocks, max_geom_pairs=cfg.geom_pairs, max_contact_points=cfg.contact_points)
     if cfg.solver_iterations is not None:
@@ -115,7 +115,7 @@ def make(cfg: EnvConfig = EnvConfig()) -> Sys:
     from ptejax.sim import render
     rgba = render.default_rgba(model)
     model = mjx.put_model(model, device=jax.local_devices()[0])  # MJX's default, jax.devices()[0], may be another host's
-    return Sys(model=model, home_qpos=jnp.asarray(home, jnp.float32),
+    return World(model=model, home_qpos=jnp.asarray(home, jnp.float32),
                rgba=jnp.asarray(rgba), cfg=cfg, idx=idx)
 
 
@@ -150,22 +150,22 @@ def check_condition(condition: Any) -> jax.Array:
     return jnp.clip(jnp.asarray(condition, jnp.int32), 0, len(CONDITIONS) - 1)
 
 
-def reset(sys: Sys, key: jax.Array, condition: Any = None) -> State:
+def reset(world: World, key: jax.Array, condition: Any = None) -> State:
     """A new episode. condition: see check_condition, or None for a random one."""
     if key is None:
         raise ValueError("reset needs a PRNG key")
     kcond, kblocks = jax.random.split(key)
     condition = jax.random.randint(kcond, (), 0, 4) if condition is None else check_condition(condition)
     swapped, lights_off = (condition % 2) == 1, condition >= 2
-    if sys.cfg.task == "single":
+    if world.cfg.task == "single":
         color, xy, yaw = starts.single(kblocks, swapped)
     else:
-        color, xy, yaw = starts.four(kblocks, sys.cfg.block_order)
-    qpos = _block_qpos(sys.home_qpos, sys.idx, xy, yaw)
-    data = mjx.make_data(sys.model).replace(qpos=qpos)
-    data = mjx.forward(sys.model, data)
-    arm_q = jnp.stack([qpos[jnp.array(a)] for a in sys.idx.arm_qpos])  # (2, 6)
-    n = sys.cfg.n_blocks
+        color, xy, yaw = starts.four(kblocks, world.cfg.block_order)
+    qpos = _block_qpos(world.home_qpos, world.idx, xy, yaw)
+    data = mjx.make_data(world.model).replace(qpos=qpos)
+    data = mjx.forward(world.model, data)
+    arm_q = jnp.stack([qpos[jnp.array(a)] for a in world.idx.arm_qpos])  # (2, 6)
+    n = world.cfg.n_blocks
     false_n = jnp.zeros((n,), bool)
     state = State(
         data=data, q_ref=arm_q, finger_ref=jnp.full((2,), scene.FINGER_OPEN, jnp.float32),
@@ -175,75 +175,75 @@ def reset(sys: Sys, key: jax.Array, condition: Any = None) -> State:
         failure=jnp.zeros((), jnp.int32), bad_action=jnp.array(False), sim_error=jnp.array(False),
         release_ok=false_n, still=jnp.zeros((n,), jnp.int32), placed=jnp.array(False),
         placed_time=jnp.array(jnp.inf, jnp.float32), obs={})
-    state = state.replace(target=tcp_pose(sys, state))
-    return state.replace(obs=observe(sys, state))
+    state = state.replace(target=tcp_pose(world, state))
+    return state.replace(obs=observe(world, state))
 
 
-def set_arms(sys: Sys, state: State, arm_q: jax.Array) -> State:
+def set_arms(world: World, state: State, arm_q: jax.Array) -> State:
     """Pose both arms at joint angles arm_q (2, 6) (their references too), kinematics only: constructed frames."""
     qpos = state.data.qpos
-    for a, adr in enumerate(sys.idx.arm_qpos):
+    for a, adr in enumerate(world.idx.arm_qpos):
         qpos = qpos.at[jnp.array(adr)].set(arm_q[a])
-    state = state.replace(data=mjx.forward(sys.model, state.data.replace(qpos=qpos)), q_ref=arm_q)
-    state = state.replace(target=tcp_pose(sys, state))
-    return state.replace(obs=observe(sys, state))
+    state = state.replace(data=mjx.forward(world.model, state.data.replace(qpos=qpos)), q_ref=arm_q)
+    state = state.replace(target=tcp_pose(world, state))
+    return state.replace(obs=observe(world, state))
 
 
-def set_blocks(sys: Sys, state: State, pos: jax.Array, yaw: jax.Array, color: jax.Array | None = None,
+def set_blocks(world: World, state: State, pos: jax.Array, yaw: jax.Array, color: jax.Array | None = None,
                vel: jax.Array | None = None) -> State:
     """Put blocks at centres pos (N, 3) with yaw (N,) (and linear velocity (N, 3)): constructed states."""
     qpos, qvel = state.data.qpos, state.data.qvel
-    for i, adr in enumerate(sys.idx.block_qpos):
+    for i, adr in enumerate(world.idx.block_qpos):
         quat = jnp.array([jnp.cos(yaw[i] / 2), 0.0, 0.0, jnp.sin(yaw[i] / 2)])
         qpos = qpos.at[adr:adr + 7].set(jnp.concatenate([pos[i], quat]))
-        dof = sys.idx.block_dof[i]
+        dof = world.idx.block_dof[i]
         qvel = qvel.at[dof:dof + 6].set(0.0 if vel is None else jnp.concatenate([vel[i], jnp.zeros(3)]))
-    data = mjx.forward(sys.model, state.data.replace(qpos=qpos, qvel=qvel))
+    data = mjx.forward(world.model, state.data.replace(qpos=qpos, qvel=qvel))
     state = state.replace(data=data, block_color=state.block_color if color is None else jnp.asarray(color))
-    return state.replace(obs=observe(sys, state))
+    return state.replace(obs=observe(world, state))
 
 
 # ----------------------------------------------------------------------------- observation
 
-def tcp_pose(sys: Sys, state: State) -> jax.Array:
+def tcp_pose(world: World, state: State) -> jax.Array:
     """The measured end-effector pose in the action layout (26,)."""
     d = state.data
-    sites = jnp.array(sys.idx.tcp_site)
-    return control.join_pose(d.site_xpos[sites], d.site_xmat[sites].reshape(2, 3, 3), grip_measured(sys, d))
+    sites = jnp.array(world.idx.tcp_site)
+    return control.join_pose(d.site_xpos[sites], d.site_xmat[sites].reshape(2, 3, 3), grip_measured(world, d))
 
 
-def observe(sys: Sys, state: State) -> dict:
+def observe(world: World, state: State) -> dict:
     """obs: pose (26,), privileged state (S,), and images (3, H, 2W, 3) uint8 when configured."""
-    pos, yaw = block_poses(sys, state.data)
+    pos, yaw = block_poses(world, state.data)
     blocks = jnp.concatenate([pos, jnp.cos(2 * yaw)[:, None], jnp.sin(2 * yaw)[:, None],
                               (state.block_color == BLUE)[:, None].astype(jnp.float32)], axis=1)
     flags = jnp.stack([state.swapped, state.lights_off]).astype(jnp.float32)
-    obs = {"pose": tcp_pose(sys, state), "state": jnp.concatenate([blocks.ravel(), flags])}
-    if sys.cfg.image_hw is not None:
-        obs["images"] = render_images(sys, state, sys.cfg.image_hw, sys.cfg.image_supersample)
+    obs = {"pose": tcp_pose(world, state), "state": jnp.concatenate([blocks.ravel(), flags])}
+    if world.cfg.image_hw is not None:
+        obs["images"] = render_images(world, state, world.cfg.image_hw, world.cfg.image_supersample)
     return obs
 
 
-def geom_rgba(sys: Sys, state: State) -> jax.Array:
+def geom_rgba(world: World, state: State) -> jax.Array:
     """Per-episode geom colours: blocks by colour, box floor marks by the box layout."""
     from ptejax.sim.scene import COLORS
     yellow, blue = jnp.array(COLORS["yellow"]), jnp.array(COLORS["blue"])
-    rgba = sys.rgba
-    for i, parts in enumerate(sys.idx.block_parts):
+    rgba = world.rgba
+    for i, parts in enumerate(world.idx.block_parts):
         c = jnp.where(state.block_color[i] == BLUE, blue, yellow)
         rgba = rgba.at[jnp.array(parts)].set(c)
     right = jnp.where(state.swapped, blue, yellow)
     left = jnp.where(state.swapped, yellow, blue)
-    rgba = rgba.at[sys.idx.box_mark[0]].set(right).at[sys.idx.box_mark[1]].set(left)
+    rgba = rgba.at[world.idx.box_mark[0]].set(right).at[world.idx.box_mark[1]].set(left)
     return rgba
 
 
-def render_images(sys: Sys, state: State, hw: tuple[int, int], supersample: int = 1) -> jax.Array:
+def render_images(world: World, state: State, hw: tuple[int, int], supersample: int = 1) -> jax.Array:
     """The three stereo pairs, (3, H, 2W, 3) uint8."""
     from ptejax.sim import render
     rcfg = render.RenderConfig(height=hw[0], width=hw[1], supersample=supersample)
-    return render.render_pairs(rcfg, sys.model, state.data, geom_rgba(sys, state), state.lights_off,
-                               sys.idx.cameras)
+    return render.render_pairs(rcfg, world.model, state.data, geom_rgba(world, state), state.lights_off,
+                               world.idx.cameras)
 
 
 # ----------------------------------------------------------------------------- step
@@ -265,33 +265,33 @@ def sanitize(action: jax.Array, previous: jax.Array) -> tuple[jax.Array, jax.Arr
     return control.join_pose(pos, rot, jnp.clip(grip, 0.0, 1.0)), bad
 
 
-def _substep(sys: Sys, pos_t, rot_t, grip_t, carry, _):
+def _substep(world: World, pos_t, rot_t, grip_t, carry, _):
     """One physics step with the pose controller in the loop."""
     data, q_ref, finger_ref = carry
-    dt = sys.model.opt.timestep
-    q_ref = jnp.stack([control.arm_step(sys.cfg.control, sys.model, data, sys.idx, a, pos_t[a], rot_t[a],
+    dt = world.model.opt.timestep
+    q_ref = jnp.stack([control.arm_step(world.cfg.control, world.model, data, world.idx, a, pos_t[a], rot_t[a],
                                         q_ref[a], dt) for a in range(2)])
-    finger_ref = control.finger_step(sys.cfg.control, finger_ref, grip_t, dt)
+    finger_ref = control.finger_step(world.cfg.control, finger_ref, grip_t, dt)
     data = data.replace(ctrl=control.ctrl_vector(q_ref, finger_ref))
-    return (mjx.step(sys.model, data), q_ref, finger_ref), None
+    return (mjx.step(world.model, data), q_ref, finger_ref), None
 
 
-def physics(sys: Sys, state: State, target: jax.Array) -> State:
+def physics(world: World, state: State, target: jax.Array) -> State:
     """Advance one control period towards the (sanitised) target pose."""
     pos_t, rot_t, grip_t = control.split_pose(target)
-    body = functools.partial(_substep, sys, pos_t, rot_t, grip_t)
+    body = functools.partial(_substep, world, pos_t, rot_t, grip_t)
     old = (state.data, state.q_ref, state.finger_ref)
-    new, _ = jax.lax.scan(body, old, None, length=sys.cfg.substeps, unroll=sys.cfg.substep_unroll)
+    new, _ = jax.lax.scan(body, old, None, length=world.cfg.substeps, unroll=world.cfg.substep_unroll)
     ok = jnp.all(jnp.isfinite(new[0].qpos)) & jnp.all(jnp.isfinite(new[0].qvel))
     data, q_ref, finger_ref = jax.tree.map(lambda a, b: jnp.where(ok, b, a), old, new)  # a solver blow-up stays out
     return state.replace(data=data, q_ref=q_ref, finger_ref=finger_ref, t=state.t + 1,
                          sim_error=state.sim_error | ~ok)
 
 
-def step(sys: Sys, state: State, action: jax.Array) -> State:
+def step(world: World, state: State, action: jax.Array) -> State:
     """One control step (1 / ctrl_hz seconds) with an end-effector pose action (26,)."""
     check_action(action)
     target, bad = sanitize(action, state.target)
-    state = physics(sys, state.replace(target=target, bad_action=state.bad_action | bad), target)
-    state = update_metrics(sys, state)
-    return state.replace(obs=observe(sys, state))
+    state = physics(world, state.replace(target=target, bad_action=state.bad_action | bad), target)
+    state = update_metrics(world, state)
+    return state.replace(obs=observe(world, state))

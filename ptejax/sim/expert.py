@@ -162,10 +162,10 @@ class Plan:
     goals: jax.Array
 
 
-def _home_goal(sys: env.Sys, arm: int) -> jax.Array:
+def _home_goal(world: env.World, arm: int) -> jax.Array:
     """Rest pose of an arm as a goal row."""
     bx = scene.ARM_BASE["rl"[arm]][0]
-    return jnp.array([bx, -0.12, sys.cfg.home_height, 0.0, 0.0])
+    return jnp.array([bx, -0.12, world.cfg.home_height, 0.0, 0.0])
 
 
 def wrap_yaw(yaw: jax.Array) -> jax.Array:
@@ -205,9 +205,9 @@ def _place(arm, xy, en) -> list:
             _seg(arm, _goal(xy, Z_CARRY + 0.01, 0.0, 0.0), 0.5, en)]
 
 
-def _swap(sys: env.Sys, a, hxy, en) -> tuple:
+def _swap(world: env.World, a, hxy, en) -> tuple:
     """Arm a leaves the handover spot for its rest pose while the other arm comes above the spot."""
-    home = jnp.where(a == 0, _home_goal(sys, 0), _home_goal(sys, 1))
+    home = jnp.where(a == 0, _home_goal(world, 0), _home_goal(world, 1))
     above = _goal(hxy, Z_ABOVE, 0.0, 0.0)
     goals = jnp.where(a == 0, jnp.stack([home, above]), jnp.stack([above, home]))
     return goals, jnp.ones(2, bool), 1.0, en, False, 0
@@ -225,7 +225,7 @@ def box_spots(color: jax.Array, swapped: jax.Array) -> jax.Array:
     return jnp.stack([sign * (scene.BOX_X + dx), jnp.zeros_like(dx)], -1)
 
 
-def _block_segments(sys: env.Sys, xy, yaw, color, swapped, spot) -> list:
+def _block_segments(world: env.World, xy, yaw, color, swapped, spot) -> list:
     """Segments for one block; the handover ones are disabled when its own arm can reach its box."""
     a = (xy[0] < 0).astype(jnp.int32)  # picking arm: the one on the block's side
     b = tasks.box_side(color, swapped)  # the arm whose box takes the block
@@ -234,7 +234,7 @@ def _block_segments(sys: env.Sys, xy, yaw, color, swapped, spot) -> list:
     yes = jnp.array(True)
     # arm a puts the block in its box, or on the handover spot for arm b to take it from there
     return (_pick(a, xy, wrap_yaw(yaw), yes) + _place(a, jnp.where(hand, hxy, spot), yes)
-            + [_swap(sys, a, hxy, hand)] + _pick(b, hxy, 0.0, hand)[1:] + _place(b, spot, hand))
+            + [_swap(world, a, hxy, hand)] + _pick(b, hxy, 0.0, hand)[1:] + _place(b, spot, hand))
 
 
 def _segment_time(ecfg: ExpertConfig, speed: jax.Array, prev: jax.Array, goal: jax.Array) -> jax.Array:
@@ -245,13 +245,13 @@ def _segment_time(ecfg: ExpertConfig, speed: jax.Array, prev: jax.Array, goal: j
     return jnp.maximum(jnp.maximum(dist, turn), grip)
 
 
-def _segment_table(sys: env.Sys, state: env.State) -> tuple:
+def _segment_table(world: env.World, state: env.State) -> tuple:
     """Every block's segments in block order, then both arms home: (goals, active, dwell, enabled, slow, hold)."""
-    pos, yaw = judge.block_poses(sys, state.data)
+    pos, yaw = judge.block_poses(world, state.data)
     spots = box_spots(state.block_color, state.swapped)  # (N, 2)
-    segs = [s for i in range(sys.cfg.n_blocks)
-            for s in _block_segments(sys, pos[i, :2], yaw[i], state.block_color[i], state.swapped, spots[i])]
-    home = jnp.stack([_home_goal(sys, 0), _home_goal(sys, 1)])
+    segs = [s for i in range(world.cfg.n_blocks)
+            for s in _block_segments(world, pos[i, :2], yaw[i], state.block_color[i], state.swapped, spots[i])]
+    home = jnp.stack([_home_goal(world, 0), _home_goal(world, 1)])
     segs.append((home, jnp.ones(2, bool), 1.0, jnp.array(True), False, 0))
     goals, active, dwell, enabled, slow, hold = zip(*segs)
     return (jnp.stack(goals), jnp.stack(active), jnp.array(dwell), jnp.stack(enabled), jnp.array(slow),
@@ -272,19 +272,19 @@ def dwells(ecfg: ExpertConfig, key: jax.Array, hold: jax.Array) -> jax.Array:
     return ((hold == GRASP) * ecfg.grasp_dwell + (hold == RELEASE) * ecfg.release_dwell) * factor
 
 
-def plan(sys: env.Sys, state: env.State, key: jax.Array, ecfg: ExpertConfig = ExpertConfig()) -> Plan:
+def plan(world: env.World, state: env.State, key: jax.Array, ecfg: ExpertConfig = ExpertConfig()) -> Plan:
     """Plan the whole episode from the reset state (true block poses)."""
     if key is None:
         raise ValueError("expert.plan needs a PRNG key (speed, waypoint noise and dwells)")
     keys = plan_keys(key)
     factor = jax.random.uniform(keys["speed"], minval=1 - ecfg.speed_jitter, maxval=1 + ecfg.speed_jitter)
-    goals, active, dwell, enabled, slow, hold = _segment_table(sys, state)  # goals (S, 2, GOAL)
+    goals, active, dwell, enabled, slow, hold = _segment_table(world, state)  # goals (S, 2, GOAL)
     noise = ecfg.pos_noise * jax.random.normal(keys["waypoints"], goals.shape[:2] + (2,)) * (goals[..., 2:3] > 0.05)
     goals = goals.at[..., :2].add(noise)
     speed = factor * jnp.where(slow, ecfg.slow_speed, ecfg.speed)  # (S,)
     # s after each segment's move; the classic demonstrator's dwells are exact zeros
     wait = dwell * ecfg.dwell + (hold == GRASP) * ecfg.grasp_pause + dwells(ecfg, keys["dwell"], hold)
-    home = jnp.stack([_home_goal(sys, 0), _home_goal(sys, 1)])  # (2, GOAL)
+    home = jnp.stack([_home_goal(world, 0), _home_goal(world, 1)])  # (2, GOAL)
 
     def body(prev, seg):
         g, act, w, en, v = seg
@@ -311,9 +311,9 @@ def goal_to_pose(goals: jax.Array) -> jax.Array:
     return control.join_pose(goals[:, :3], rot, goals[:, 4])
 
 
-def act(sys: env.Sys, p: Plan, state: env.State) -> jax.Array:
+def action(world: env.World, p: Plan, state: env.State) -> jax.Array:
     """The demonstrator's action (26,) at the state's time (its next control step)."""
-    t = (state.t + 1) * sys.cfg.ctrl_dt
+    t = (state.t + 1) * world.cfg.ctrl_dt
     k = jnp.searchsorted(p.t_end, t, side="right")  # segment in progress
     k = jnp.minimum(k, p.t_end.shape[0] - 1)
     t0 = jnp.where(k > 0, p.t_end[k - 1], 0.0)

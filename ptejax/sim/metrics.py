@@ -97,27 +97,27 @@ def init(n_blocks: int) -> MetricsState:
         blowup_t=never, frozen=jnp.array(False))
 
 
-def arms_conflict(mcfg: MetricsConfig, sys: env.Sys, data) -> jax.Array:
+def arms_conflict(mcfg: MetricsConfig, world: env.World, data) -> jax.Array:
     """() bool: both TCPs close together near the centre of the table."""
-    tcp = data.site_xpos[jnp.array(sys.idx.tcp_site)]  # (2, 3)
+    tcp = data.site_xpos[jnp.array(world.idx.tcp_site)]  # (2, 3)
     close = jnp.linalg.norm(tcp[0] - tcp[1]) < mcfg.conflict_dist
     return close & (jnp.abs(0.5 * (tcp[0, 0] + tcp[1, 0])) < mcfg.centre_half)
 
 
-def too_fast(mcfg: MetricsConfig, sys: env.Sys, data) -> tuple[jax.Array, jax.Array]:
+def too_fast(mcfg: MetricsConfig, world: env.World, data) -> tuple[jax.Array, jax.Array]:
     """() bool: the physics state is finite; (N,) bool: block i moves faster than anything here can throw it."""
-    vel, _ = judge.block_velocities(sys, data)  # (N, 3) linear
+    vel, _ = judge.block_velocities(world, data)  # (N, 3) linear
     finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
     return finite, jnp.linalg.norm(vel, axis=1) > mcfg.blowup_speed
 
 
-def _ejections(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, data, pos: jax.Array, t, dt):
+def _ejections(mcfg: MetricsConfig, world: env.World, m: MetricsState, data, pos: jax.Array, t, dt):
     """New near_t, eject_t, this step's ejections (N,) and whether the physics blew up ()."""
-    tcp = data.site_xpos[jnp.array(sys.idx.tcp_site)]  # (2, 3)
+    tcp = data.site_xpos[jnp.array(world.idx.tcp_site)]  # (2, 3)
     near = jnp.any(jnp.linalg.norm(pos[:, None, :] - tcp[None], axis=-1) < mcfg.eject_dist, axis=1)  # (N,)
     near_t = jnp.where(near, t, m.near_t)
     recent = (near_t < NEVER) & ((t - near_t) * dt <= mcfg.eject_recent_s)
-    finite, fast = too_fast(mcfg, sys, data)
+    finite, fast = too_fast(mcfg, world, data)
     now = fast & recent & finite & (m.eject_t == NEVER)
     eject_t = jnp.where(now, t, m.eject_t)
     latest = jnp.max(jnp.where(eject_t < NEVER, eject_t, -1))  # the last ejection, -1: none
@@ -138,18 +138,18 @@ def _progress(mcfg: MetricsConfig, m: MetricsState, held: jax.Array, pos: jax.Ar
     return lifted_by, best, jnp.where(gained, t, m.last_progress)
 
 
-def _update(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, state: env.State) -> MetricsState:
+def _update(mcfg: MetricsConfig, world: env.World, m: MetricsState, state: env.State) -> MetricsState:
     """All detectors, one step."""
     t = state.t.astype(jnp.int32)
-    pos, _ = judge.block_poses(sys, state.data)
-    held = judge.held_by(sys, state.data)  # (N, 2)
-    srt, wrong, off = judge.block_status(sys, state)
+    pos, _ = judge.block_poses(world, state.data)
+    held = judge.held_by(world, state.data)  # (N, 2)
+    srt, wrong, off = judge.block_status(world, state)
     lifted_by, best, last = _progress(mcfg, m, held, pos, srt, t)
     free_air = (pos[:, 2] > mcfg.lift_z) & ~jnp.any(held, 1) & ~jnp.any(tasks.in_box(pos, mcfg.box_margin), 1)
     grasp_drop, off_table = m.grasp_drop | free_air, m.off_table | off
-    run = jnp.where(arms_conflict(mcfg, sys, state.data), m.conflict_run + 1, 0)
-    dt = sys.cfg.ctrl_dt
-    near_t, eject_t, ejected, blown = _ejections(mcfg, sys, m, state.data, pos, t, dt)
+    run = jnp.where(arms_conflict(mcfg, world, state.data), m.conflict_run + 1, 0)
+    dt = world.cfg.ctrl_dt
+    near_t, eject_t, ejected, blown = _ejections(mcfg, world, m, state.data, pos, t, dt)
     blown = blown | state.sim_error  # env.physics kept the last finite state
     return m.replace(
         lifted_by=lifted_by, best_sorted=best, last_progress=last, conflict_run=run,
@@ -161,9 +161,9 @@ def _update(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, state: env.State
         near_t=near_t, eject_t=eject_t, blowup_t=_first(m.blowup_t, blown, t))
 
 
-def update(mcfg: MetricsConfig, sys: env.Sys, m: MetricsState, state: env.State) -> MetricsState:
+def update(mcfg: MetricsConfig, world: env.World, m: MetricsState, state: env.State) -> MetricsState:
     """Detectors after an env step; frozen from the step at which the env's outcome became final."""
-    new = _update(mcfg, sys, m, state)
+    new = _update(mcfg, world, m, state)
     new = jax.tree.map(lambda old, x: jnp.where(m.frozen, old, x), m, new)
     return new.replace(frozen=m.frozen | state.done)
 

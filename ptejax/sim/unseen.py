@@ -38,11 +38,11 @@ def object_model(shape: scene.BlockShape, n_blocks: int = 1, max_geom_pairs: int
     return spec.compile()
 
 
-def object_sys(cfg: env.EnvConfig, shape: scene.BlockShape, color: str) -> env.Sys:
+def object_sys(cfg: env.EnvConfig, shape: scene.BlockShape, color: str) -> env.World:
     """The env of cfg.task with block 0 an object of any shape and colour (on four blocks, among three bricks).
 
     env.geom_rgba paints the geoms in idx.block_parts yellow or blue (by block_color); block 0's
-    name the hidden sink instead, so the object keeps `color` from Sys.rgba in the policy's images
+    name the hidden sink instead, so the object keeps `color` from World.rgba in the policy's images
     and in videos alike. Poses, contacts and metrics use the object itself (idx.block_geom).
     """
     base = env.make(cfg)  # the same arms and qpos layout: its rest pose serves

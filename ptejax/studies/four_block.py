@@ -35,7 +35,7 @@ def batched(run, n: int, batch: int, *lanes) -> dict:
 
 def run_policy(loaded, fs: list[int], episodes: int, m: float, seed: int, batch: int,
                mcfg: metrics.MetricsConfig, seconds: float | None = None,
-               block_order: str = "visual", hold: float = 0.0, track=None) -> tuple[dict, float, env.Sys]:
+               block_order: str = "visual", hold: float = 0.0, track=None) -> tuple[dict, float, env.World]:
     """Every (f, episode) lane of a loaded policy (params, act_cfg, norm) on four blocks: per-lane arrays,
     wall seconds and the env. Episode e has condition e % 4 and key fold_in(seed, e) for every f; hold, track: rollout.PolicySpec's."""
     params, act_cfg, norm = loaded

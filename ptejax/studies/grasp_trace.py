@@ -25,11 +25,11 @@ GRIPS = (POSE_DIM - 1, ACTION_DIM - 1)
 class GraspTrace(rollout.Hook):
     """rollout.Hook emitting one record per step about the arm nearest the (first) block."""
 
-    def update(self, sys, h, carry):
+    def update(self, world, h, carry):
         state = carry.state
-        pose = env.tcp_pose(sys, state)
+        pose = env.tcp_pose(world, state)
         tcp = jnp.stack([pose[:3], pose[POSE_DIM:POSE_DIM + 3]])  # (2, 3)
-        block = judge.block_poses(sys, state.data)[0][0]  # (3,)
+        block = judge.block_poses(world, state.data)[0][0]  # (3,)
         arm = jnp.argmin(jnp.linalg.norm(tcp[:, :2] - block[:2], axis=1))  # the arm over the block
         grips = jnp.array(GRIPS)
         target_z = jnp.stack([state.target[2], state.target[POSE_DIM + 2]])[arm] - Z_GRASP

@@ -117,21 +117,21 @@ def one_lane(s: Setting, k: int) -> executor.Lane:
 class OffsetStats(rollout.Hook):
     """rollout.Hook: the mean offsets [pose, grip] an episode used before it was done (Selection.f)."""
 
-    def init(self, sys, carry):
+    def init(self, world, carry):
         return jnp.zeros(2, jnp.float32), jnp.zeros((), jnp.int32), carry.state.done
 
-    def update(self, sys, h, carry):
+    def update(self, world, h, carry):
         total, count, done = h
         live = ~done  # this step was taken before the episode was done
-        return (total + jnp.where(live, carry.ens.f, 0), count + live, carry.state.done), None
+        return (total + jnp.where(live, carry.sel.f, 0), count + live, carry.state.done), None
 
-    def finish(self, sys, h, carry):
+    def finish(self, world, h, carry):
         total, count, _ = h
         mean = total / jnp.maximum(count, 1)
         return {"f_mean": mean[0], "f_grip_mean": mean[1], "live_steps": count}
 
 
-def run(sys: env.Sys, spec: rollout.PolicySpec, params, norm, settings, episodes: int, seed: int = 0,
+def run(world: env.World, spec: rollout.PolicySpec, params, norm, settings, episodes: int, seed: int = 0,
         condition: str = "basic", steps: int | None = None) -> dict:
     """Every setting on episodes 0..episodes-1 as ONE program: per-lane host arrays plus "setting", "episode"."""
     n = len(settings) * episodes
@@ -143,9 +143,9 @@ def run(sys: env.Sys, spec: rollout.PolicySpec, params, norm, settings, episodes
     if sigmas.any() and not spec.act_cfg.reads_state:
         raise ValueError(f"sigma={sigmas.max()}: a perception error needs a policy that reads the block state; "
                          "this one reads images only")
-    biases = rollout.perception_bias(keys, sigmas, sys.cfg.n_blocks) if sigmas.any() else None
-    out = rollout.policy_episodes(sys, spec, params, norm, keys, sweep.conditions(ep, condition), lanes,
-                                  steps or sys.cfg.max_steps, hook=OffsetStats(), biases=biases)
+    biases = rollout.perception_bias(keys, sigmas, world.cfg.n_blocks) if sigmas.any() else None
+    out = rollout.policy_episodes(world, spec, params, norm, keys, sweep.conditions(ep, condition), lanes,
+                                  steps or world.cfg.max_steps, hook=OffsetStats(), biases=biases)
     out = {k: np.asarray(v)[:n] for k, v in out.items()}
     out["setting"] = np.repeat(np.arange(len(settings)), episodes)
     out["episode"] = ep[:n]

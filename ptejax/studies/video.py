@@ -1,6 +1,6 @@
 """MP4s of one episode: the three stereo pairs tiled with an overview camera, time and status on top.
 
-One code path for every video. A *step* is a hashable callable `step(sys, aux, carry) -> (carry,
+One code path for every video. A *step* is a hashable callable `step(world, aux, carry) -> (carry,
 state)` for one control step: `ExpertStep` (open-loop scripted plan, carry = env state) or
 `PolicyStep` (the f-sweep's own closed-loop step, rollout.step: ACT -> PTE ensembler ->
 physics). `write` runs the step in jitted `lax.scan` chunks, each returning the frames of its steps
@@ -80,14 +80,14 @@ def parse_res(text: str) -> tuple[int, int]:
 # ----------------------------------------------------------------------------- frames (traced)
 
 
-def frames_of(sys: env.Sys, rcfg: render.RenderConfig, overview_fovy: float, state: env.State):
+def frames_of(world: env.World, rcfg: render.RenderConfig, overview_fovy: float, state: env.State):
     """The camera images of one state: pairs (3, H, 2W, 3) and overview (H, 2W, 3), uint8."""
-    rgba = env.geom_rgba(sys, state)
-    pairs = render.render_pairs(rcfg, sys.model, state.data, rgba, state.lights_off, sys.idx.cameras)
+    rgba = env.geom_rgba(world, state)
+    pairs = render.render_pairs(rcfg, world.model, state.data, rgba, state.lights_off, world.idx.cameras)
     # the overview cell is twice as wide as tall: narrow the camera's fovy so the table fills it
-    zoomed = sys.model.replace(cam_fovy=sys.model.cam_fovy.at[sys.idx.overview_cam].set(overview_fovy))
+    zoomed = world.model.replace(cam_fovy=world.model.cam_fovy.at[world.idx.overview_cam].set(overview_fovy))
     wide = render.RenderConfig(height=rcfg.height, width=2 * rcfg.width)
-    overview = render.render_camera(wide, zoomed, state.data, rgba, state.lights_off, sys.idx.overview_cam)
+    overview = render.render_camera(wide, zoomed, state.data, rgba, state.lights_off, world.idx.overview_cam)
     return pairs, overview
 
 
@@ -97,21 +97,21 @@ def status_of(state: env.State) -> dict:
 
 
 @functools.partial(jax.jit, static_argnames=("rcfg", "overview_fovy"))
-def first_frame(sys, state, *, rcfg, overview_fovy):
+def first_frame(world, state, *, rcfg, overview_fovy):
     """Frames and status of the reset state."""
-    return frames_of(sys, rcfg, overview_fovy, state), status_of(state)
+    return frames_of(world, rcfg, overview_fovy, state), status_of(state)
 
 
-def _chunk_body(step, rcfg, overview_fovy, sys, aux, carry, _):
+def _chunk_body(step, rcfg, overview_fovy, world, aux, carry, _):
     """One control step, then the frames and status of the new state."""
-    carry, state = step(sys, aux, carry)
-    return carry, (frames_of(sys, rcfg, overview_fovy, state), status_of(state))
+    carry, state = step(world, aux, carry)
+    return carry, (frames_of(world, rcfg, overview_fovy, state), status_of(state))
 
 
 @functools.partial(jax.jit, static_argnames=("step", "rcfg", "overview_fovy", "n_steps"))
-def run_chunk(sys, aux, carry, *, step, rcfg, overview_fovy, n_steps):
+def run_chunk(world, aux, carry, *, step, rcfg, overview_fovy, n_steps):
     """n_steps control steps: (carry, (frames, status) of each step, each with a leading (n_steps,) axis)."""
-    body = functools.partial(_chunk_body, step, rcfg, overview_fovy, sys, aux)
+    body = functools.partial(_chunk_body, step, rcfg, overview_fovy, world, aux)
     return lax.scan(body, carry, None, length=n_steps)
 
 
@@ -128,8 +128,8 @@ def strong(tree):
 class ExpertStep:
     """The scripted demonstrator's control step; aux is its expert.Plan, carry the env state."""
 
-    def __call__(self, sys, plan, state):
-        state = env.step(sys, state, expert.act(sys, plan, state))
+    def __call__(self, world, plan, state):
+        state = env.step(world, state, expert.action(world, plan, state))
         return state, state
 
 
@@ -140,9 +140,9 @@ class PolicyStep:
 
     spec: rollout.PolicySpec
 
-    def __call__(self, sys, aux, carry):
+    def __call__(self, world, aux, carry):
         params, norm, lane = aux
-        carry = rollout.step(sys, self.spec, params, norm, lane, carry)
+        carry = rollout.step(world, self.spec, params, norm, lane, carry)
         return carry, carry.state
 
 
@@ -164,10 +164,10 @@ def put_text(img, text, org, scale, colour=(255, 255, 255)):
     cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, thick, cv2.LINE_AA)
 
 
-def status_line(sys: env.Sys, label: str, status: dict) -> tuple[str, tuple[int, int, int]]:
+def status_line(world: env.World, label: str, status: dict) -> tuple[str, tuple[int, int, int]]:
     """Status text and its BGR colour; `label` names the episode, e.g. 'single | basic | PTE f=10'."""
-    n = sys.cfg.n_blocks
-    t = int(status["t"]) * sys.cfg.ctrl_dt
+    n = world.cfg.n_blocks
+    t = int(status["t"]) * world.cfg.ctrl_dt
     text = (f"t {t:5.2f} s | {label} | sorted {int(np.sum(status['sorted']))}/{n}"
             f" wrong {int(np.sum(status['wrong']))} dropped {int(np.sum(status['dropped']))}")
     if bool(status["success"]):
@@ -178,7 +178,7 @@ def status_line(sys: env.Sys, label: str, status: dict) -> tuple[str, tuple[int,
     return text + " | running", (255, 255, 255)
 
 
-def compose(sys: env.Sys, label: str, pairs, overview, status: dict) -> np.ndarray:
+def compose(world: env.World, label: str, pairs, overview, status: dict) -> np.ndarray:
     """One BGR video frame (2H + bar, 4W, 3): tiled cameras, cell labels, status bar."""
     h = pairs.shape[1]
     img = np.ascontiguousarray(tile(pairs, overview)[..., ::-1])
@@ -187,7 +187,7 @@ def compose(sys: env.Sys, label: str, pairs, overview, status: dict) -> np.ndarr
     for text, r, c in cells:
         put_text(img, text, (c * img.shape[1] // 2 + 6, r * h + int(22 * scale) + 4), scale)
     bar = np.full((int(40 * scale) + 12, img.shape[1], 3), 30, np.uint8)
-    text, colour = status_line(sys, label, status)
+    text, colour = status_line(world, label, status)
     # shrink the text to the bar's width (small videos), but keep it legible
     width = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale * 1.1, max(1, round(1.76 * scale)))[0][0]
     fit = min(scale * 1.1, scale * 1.1 * (bar.shape[1] - 16) / width) if width else scale * 1.1
@@ -210,13 +210,13 @@ def _open_writer(out: Path, fps: float, size: tuple[int, int]):
     return writer, Path(tmp)
 
 
-def write(out, sys: env.Sys, step, aux, carry, state: env.State, label: str, steps: int,
+def write(out, world: env.World, step, aux, carry, state: env.State, label: str, steps: int,
           vcfg: VideoConfig = VideoConfig(), log=print) -> Written:
     """Run `step` from `carry` (whose env state is `state`) and write the episode's video to `out`.
 
     Args:
       out: the .mp4 path (written atomically).
-      sys: the env; step: hashable `step(sys, aux, carry) -> (carry, state)`; aux: its constants.
+      world: the env; step: hashable `step(world, aux, carry) -> (carry, state)`; aux: its constants.
       label: middle part of the status bar, e.g. 'single | basic | PTE f=10'.
       steps: at most this many control steps; the video stops `vcfg.tail_s` after done anyway.
       log: called with progress lines (None: quiet).
@@ -224,13 +224,13 @@ def write(out, sys: env.Sys, step, aux, carry, state: env.State, label: str, ste
       Written(path, frames, fps, size, status): frames = 1 (the reset state) + control steps shown.
     """
     out, log = Path(out), log or (lambda *_: None)
-    fps = vcfg.fps or sys.cfg.ctrl_hz
-    tail = math.ceil(vcfg.tail_s * sys.cfg.ctrl_hz)
+    fps = vcfg.fps or world.cfg.ctrl_hz
+    tail = math.ceil(vcfg.tail_s * world.cfg.ctrl_hz)
     n_steps = max(1, min(vcfg.chunk, steps))
     chunk = functools.partial(run_chunk, step=step, rcfg=vcfg.rcfg, overview_fovy=vcfg.overview_fovy,
                               n_steps=n_steps)
-    frames, status = jax.device_get(first_frame(sys, state, rcfg=vcfg.rcfg, overview_fovy=vcfg.overview_fovy))
-    first = compose(sys, label, *frames, status)
+    frames, status = jax.device_get(first_frame(world, state, rcfg=vcfg.rcfg, overview_fovy=vcfg.overview_fovy))
+    first = compose(world, label, *frames, status)
     writer, tmp = _open_writer(out, fps, (first.shape[1], first.shape[0]))
     shown, done_at, t0 = 0, None, time.perf_counter()
     more = lambda: shown < steps and (done_at is None or shown < done_at + tail)
@@ -238,16 +238,16 @@ def write(out, sys: env.Sys, step, aux, carry, state: env.State, label: str, ste
         writer.write(first)
         carry = strong(carry)
         while more():
-            carry, (frames, trace) = chunk(sys, aux, carry)  # the carry stays on the device
+            carry, (frames, trace) = chunk(world, aux, carry)  # the carry stays on the device
             (pairs, overview), trace = jax.device_get((frames, trace))
             for i in range(n_steps):
                 if not more():
                     break
                 status = {k: v[i] for k, v in trace.items()}
                 done_at = shown if done_at is None and bool(status["done"]) else done_at
-                writer.write(compose(sys, label, pairs[i], overview[i], status))
+                writer.write(compose(world, label, pairs[i], overview[i], status))
                 shown += 1
-            log(f"  {shown} steps ({shown / sys.cfg.ctrl_hz:.1f} s), {time.perf_counter() - t0:.0f} s wall")
+            log(f"  {shown} steps ({shown / world.cfg.ctrl_hz:.1f} s), {time.perf_counter() - t0:.0f} s wall")
         writer.release()
         os.replace(tmp, out)
     except BaseException:
@@ -256,7 +256,7 @@ def write(out, sys: env.Sys, step, aux, carry, state: env.State, label: str, ste
         raise
     done = Written(out, shown + 1, fps, (first.shape[1], first.shape[0]), status)
     log(f"wrote {out}: {done.frames} frames at {fps:g} fps, {done.size[0]}x{done.size[1]}, "
-        f"{out.stat().st_size / 1e6:.2f} MB; " + status_line(sys, label, status)[0])
+        f"{out.stat().st_size / 1e6:.2f} MB; " + status_line(world, label, status)[0])
     return done
 
 
@@ -281,7 +281,7 @@ def condition_index(condition, episode: int = 0) -> int:
     return int(condition)
 
 
-def expert_video(sys: env.Sys, out, condition=0, seed: int = 0, vcfg: VideoConfig = VideoConfig(),
+def expert_video(world: env.World, out, condition=0, seed: int = 0, vcfg: VideoConfig = VideoConfig(),
                  max_seconds: float | None = None, ecfg: expert.ExpertConfig | None = None, log=print) -> Written:
     """One scripted-demonstrator episode (the demonstrations' ExpertConfig.for_task by default).
 
@@ -289,26 +289,26 @@ def expert_video(sys: env.Sys, out, condition=0, seed: int = 0, vcfg: VideoConfi
     or after `max_seconds`, whichever is first.
     """
     cond = condition_index(condition)
-    ecfg = ecfg or expert.ExpertConfig.for_task(sys.cfg.task)
+    ecfg = ecfg or expert.ExpertConfig.for_task(world.cfg.task)
     k_reset, k_plan = jax.random.split(jax.random.key(seed))
-    state = _reset(sys, k_reset, jnp.int32(cond))
-    plan = _plan(sys, state, k_plan, ecfg)
-    hz = sys.cfg.ctrl_hz
-    steps = min(sys.cfg.max_steps, math.ceil(float(expert.duration(plan)) * hz) + math.ceil(vcfg.tail_s * hz))
+    state = _reset(world, k_reset, jnp.int32(cond))
+    plan = _plan(world, state, k_plan, ecfg)
+    hz = world.cfg.ctrl_hz
+    steps = min(world.cfg.max_steps, math.ceil(float(expert.duration(plan)) * hz) + math.ceil(vcfg.tail_s * hz))
     if max_seconds is not None:
         steps = min(steps, math.ceil(max_seconds * hz - 1e-6))  # 0.3 s at 20 Hz: 6 steps, not 7
-    label = f"{sys.cfg.task} | {env.CONDITIONS[cond]} | expert"
-    return write(out, sys, ExpertStep(), plan, state, state, label, steps, vcfg, log)
+    label = f"{world.cfg.task} | {env.CONDITIONS[cond]} | expert"
+    return write(out, world, ExpertStep(), plan, state, state, label, steps, vcfg, log)
 
 
-def policy_video_of(sys: env.Sys, params, act_cfg, norm, condition, f: int, m: float, seed: int, out,
+def policy_video_of(world: env.World, params, act_cfg, norm, condition, f: int, m: float, seed: int, out,
                     vcfg: VideoConfig = VideoConfig(), episode: int = 0, max_steps: int | None = None,
                     log=print, lane: executor.Lane | None = None, label: str | None = None,
                     spec: rollout.PolicySpec | None = None) -> Written:
     """One closed-loop policy episode with proleptic variable f: episode `episode` of sweep_f's sweep.
 
     Args:
-      sys: env whose image_hw matches the policy's (act_cfg.image_hw, or None without images).
+      world: env whose image_hw matches the policy's (act_cfg.image_hw, or None without images).
       params, act_cfg, norm: as saved.load returns them.
       condition: a name from env.CONDITIONS, an index, or 'all' (as in sweep_f).
       f, m: the ensembler's proleptic variable (0 <= f < act_cfg.chunk) and weight slope.
@@ -320,15 +320,15 @@ def policy_video_of(sys: env.Sys, params, act_cfg, norm, condition, f: int, m: f
     """
     lane = jax.tree.map(lambda x: x[0], executor.lanes([f], [m])) if lane is None else lane
     executor.check(lane, act_cfg.chunk)
-    rollout.check_env(sys.cfg, act_cfg)
+    rollout.check_env(world.cfg, act_cfg)
     cond = condition_index(condition, episode)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), episode)
     spec = rollout.PolicySpec(act_cfg=act_cfg) if spec is None else spec
-    carry = _init(sys, spec, key, jnp.int32(cond))
+    carry = _init(world, spec, key, jnp.int32(cond))
     aux = (params, norm, lane)
-    steps = max_steps or sys.cfg.max_steps + math.ceil(vcfg.tail_s * sys.cfg.ctrl_hz)
-    label = f"{sys.cfg.task} | {env.CONDITIONS[cond]} | " + (label or f"PTE f={f} m={m:g}")
-    return write(out, sys, PolicyStep(spec), aux, carry, carry.state, label, steps, vcfg, log)
+    steps = max_steps or world.cfg.max_steps + math.ceil(vcfg.tail_s * world.cfg.ctrl_hz)
+    label = f"{world.cfg.task} | {env.CONDITIONS[cond]} | " + (label or f"PTE f={f} m={m:g}")
+    return write(out, world, PolicyStep(spec), aux, carry, carry.state, label, steps, vcfg, log)
 
 
 def policy_video(policy_path, task: str, condition, f: int, m: float, seed: int, out_path,
@@ -337,6 +337,6 @@ def policy_video(policy_path, task: str, condition, f: int, m: float, seed: int,
     measured (saved.spec) unless kw names a spec."""
     params, act_cfg, norm = saved.load(policy_path)
     kw.setdefault("spec", saved.spec(policy_path, act_cfg))
-    sys = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
-    return policy_video_of(sys, params, act_cfg, norm, condition, f, m, seed, out_path, vcfg, **kw)
+    world = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
+    return policy_video_of(world, params, act_cfg, norm, condition, f, m, seed, out_path, vcfg, **kw)
 

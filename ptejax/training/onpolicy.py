@@ -31,10 +31,10 @@ from ptejax.closedloop import rollout
 class Frames(rollout.Hook):
     """Records, at each step t: the observation the step acted on (images, pose, state) and its action."""
 
-    def init(self, sys, carry):
+    def init(self, world, carry):
         return carry.state.obs
 
-    def update(self, sys, h, carry):
+    def update(self, world, h, carry):
         return carry.state.obs, {**h, "action": carry.state.target, "success": carry.state.success}
 
 
@@ -74,7 +74,7 @@ def collect(out, policy_path, episodes: int, seed: int, batch: int = 128, image_
         raise ValueError(f"{policy_path}: state_dim {cfg.state_dim} is no task's (allowed {sorted(tasks)})")
     ecfg = env.EnvConfig(task=tasks[cfg.state_dim], image_hw=tuple(shown["image_hw"]), image_supersample=shown["image_supersample"],
                          max_seconds=seconds)
-    sys = env.make(ecfg)
+    world = env.make(ecfg)
     spec = saved.spec(policy_path, cfg)  # a composed policy as it is measured: its own hold or track
     settings = {"kind": "closed_loop", "policy": str(policy_path), "reader": saved.reader(spec), "episodes": episodes, "seed": seed,
                 "batch": batch, "f": f, "tail": tail, "every": every, "seconds": seconds, **shown}
@@ -86,7 +86,7 @@ def collect(out, policy_path, episodes: int, seed: int, batch: int = 128, image_
     for start in tqdm(range(0, episodes, batch), desc="on-policy", unit="batch", disable=not progress):
         ids = np.arange(start, min(start + batch, episodes))
         keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.asarray(ids))
-        out_ = rollout.policy_episodes(sys, spec, params, norm, keys, ids % 4,
+        out_ = rollout.policy_episodes(world, spec, params, norm, keys, ids % 4,
                                        executor.lanes(np.full(len(ids), f), 0.05), ecfg.max_steps, hook=Frames())
         eps, lengths = cut(out_["trace"], tail, every)
         writer.add({k: eps[k] for k in ("pose", "state", "action", "images")}, lengths, ids)
