@@ -29,7 +29,8 @@ def brute_force(chunks, f, m, newest_first=True):
         assert not np.isnan(b).any()
         if not newest_first:
             b = b[::-1]
-        w = np.exp(-m * np.arange(len(b)))
+        z = -m * np.arange(len(b))
+        w = np.exp(z - z.max())  # exp(-m*i) scaled by a constant that cancels (finite for |m| up to 1e38)
         out[t] = w @ b / w.sum()
     return out
 
@@ -285,6 +286,20 @@ def test_large_slopes_are_stable(f):
     np.testing.assert_allclose(newest, chunks[t, f], **TOL)  # a_{t+f|t}
     v = np.maximum(t - (K - 1) + f, 0)  # the oldest step that predicted t+f
     np.testing.assert_allclose(oldest, chunks[v, t + f - v], **TOL)
+
+
+EXTREME_MS = (-1e38, -50.0, -0.05, 0.0, 0.05, 50.0, 1e38)
+
+
+@pytest.mark.parametrize("newest_first", [True, False])
+@pytest.mark.parametrize("m", EXTREME_MS)
+def test_any_finite_slope_matches_brute_force_and_is_nan_free(m, newest_first):
+    """Every finite m, up to +-1e38 where exp(-m*i) overflows in float32, against a float64 reference."""
+    chunks = random_chunks(3)
+    actions, ok = episode_all_f(chunks, m, newest_first)  # (k, T, D)
+    assert np.isfinite(np.asarray(actions)).all() and bool(ok.all())
+    for f in range(K):
+        np.testing.assert_allclose(actions[f], brute_force(chunks.astype(np.float64), f, m, newest_first), **TOL)
 
 
 def test_stale_nan_rows_do_not_leak():

@@ -119,7 +119,7 @@ def action(state: EnsembleState, f, m=PAPER_M, *, newest_first: bool = True):
     Returns:
       (a, ok): a (*batch_shape, D) the action; ok (*batch_shape) bool, False where f is out of range
       (a is then the action for the clipped f) or where no chunk was pushed yet (a is then zeros).
-      a is NaN-free whenever the pushed chunks and m are finite.
+      a is NaN-free whenever the pushed chunks and m are finite (any finite m, -1e38 and 1e38 too).
     """
     _check_state(state)
     _check_f(f, state.k)
@@ -196,10 +196,10 @@ def _weights(live, m, newest_first: bool):
     j = jnp.arange(live.shape[-1])
     count = jnp.sum(live, axis=-1, keepdims=True)  # (..., 1)
     i = j if newest_first else count - 1 - j  # live entries are the ages 0..count-1
-    z = jnp.where(live, -m * i, 0)
-    # Subtract the largest live exponent (at i = 0 or i = count-1) so large |m| cannot overflow.
-    top = jnp.maximum(0, -m * (count - 1))
-    return jnp.where(live, jnp.exp(z - top), 0)
+    # exp(-m*i - max_i(-m*i)) as exp(-|m| * distance from the heaviest end): the exponent is <= 0 and
+    # never inf - inf, so any finite m (even -1e38, where -m*i overflows) gives finite weights, one of them 1.
+    dist = jnp.where(m >= 0, i, count - 1 - i)
+    return jnp.where(live, jnp.exp(-jnp.abs(m) * dist), 0)
 
 
 def _broadcastable(x, batch_shape: tuple, name: str):
