@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from ptejax.util import io, profiling
+from ptejax.util import hlo_bytes, io, profiling
 from ptejax.nn import backbone, optim
 from ptejax.data import datasets
 from ptejax.policies import act
@@ -62,6 +62,8 @@ def parse(argv=None):
     p.add_argument("--compile-only", action="store_true", help="lower and compile (warming the cache), then exit")
     p.add_argument("--breakdown", action="store_true", help="also time sampling, the loss and its gradient apart")
     p.add_argument("--trace", default=None, help="profile 2 calls into this folder; keep the top device ops")
+    p.add_argument("--profile-window", action="store_true",
+                   help="after the timing, one call between cuProfilerStart/Stop (run under `ncu --profile-from-start off`)")
     p.add_argument("--peak", action="store_true", help="measure the bf16 matmul peak and exit")
     p.add_argument("--peak-n", type=int, default=8192)
     p.add_argument("--peak-json", default=None, help="a --peak result: MFU against that measured peak")
@@ -220,7 +222,9 @@ def bench(args) -> dict:
            "act_dtype": cfg.act_dtype, "conv_impl": cfg.conv_impl, "fuse_qkv": cfg.fuse_qkv, "scan_layers": cfg.scan_layers,
            "attn_impl": cfg.attn_impl, "flat_adamw": args.flat_adamw, "dropout": cfg.dropout, "prng": jax.config.jax_default_prng_impl, "devices": mesh.size,
            "device_kind": jax.devices()[0].device_kind, "jax": jax.__version__, "lower_s": t1 - t0, "compile_s": t2 - t1,
-           "analytic_gflop_per_step": 3 * fwd * args.batch / 1e9}
+           "analytic_gflop_per_step": 3 * fwd * args.batch / 1e9,
+           # what the compiled kernels must move, summed kernel by kernel (hlo_bytes), per optimiser step
+           "hlo_kernel_gb_per_step": hlo_bytes.kernel_bytes(compiled.as_text())["bytes"] / n / 1e9}
     if args.compile_only:  # XLA's count of one step (a scan's cost analysis counts its body once); the
         # compiled program's count first: on the GPU (jax 0.11.2) the lowered one's cost analysis gave none
         one = lambda: lowered if n == 1 else lower(cfg, args, mesh, ds, one_step=True)
@@ -253,6 +257,13 @@ def bench(args) -> dict:
             jax.block_until_ready(m)
         res["trace_top_ops_2_calls_ms"] = top_ops(args.trace)
         res["trace_by_scope"] = scope_profile(args.trace, compiled.as_text(), 2 * n)
+    if args.profile_window:  # the kernels of one call, for ncu's DRAM counters (nothing else in the window)
+        import ctypes
+        cuda = ctypes.CDLL("libcuda.so.1")
+        cuda.cuProfilerStart()
+        state, m = go(state, 1)
+        jax.block_until_ready(m)
+        cuda.cuProfilerStop()
     if args.breakdown:
         res["breakdown"] = breakdown(cfg, state.params, dev_ds, args.batch)
     res.update(step_ms=1e3 * dt, samples_per_s=args.batch / dt, loss=float(jnp.ravel(metrics["loss"])[-1]),
@@ -262,6 +273,9 @@ def bench(args) -> dict:
         peak = json.loads(Path(args.peak_json).read_text())
         res.update(peak_tflops_measured=peak["peak_tflops"],
                    mfu=res["model_tflops_per_s"] / (peak["peak_tflops"] * mesh.size))
+        res["bound_hlo_bytes"] = hlo_bytes.roofline_ms(res["analytic_gflop_per_step"] * 1e9 / mesh.size,
+                                                       res["hlo_kernel_gb_per_step"] * 1e9,
+                                                       peak["peak_tflops"] * 1e12, peak["copy_gb_per_s"] * 1e9)
     return res
 
 
