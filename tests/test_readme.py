@@ -1,4 +1,5 @@
-"""The README's quickstart runs as written (with fewer control steps)."""
+"""The README: its two commands, its quickstart runs as written (with fewer control steps), and every success
+figure it quotes for a shipped asset is the one that asset's README gives."""
 import re
 from pathlib import Path
 
@@ -14,6 +15,60 @@ def quickstart() -> str:
     found = [b for b in blocks if b.startswith("# quickstart")]
     assert len(found) == 1, "the README must hold exactly one '# quickstart' block"
     return found[0]
+
+
+FIGURE = re.compile(r"\d+(?:\.\d+)? % \[\d+(?:\.\d+)?, \d+(?:\.\d+)?\]")  # a success rate with its 95 % interval
+ASSET = re.compile(r"assets/(\w+)")
+
+
+def quoted_figures(text: str) -> list[tuple[str, set]]:
+    """(figure, assets named beside it) for every success figure of a markdown text, code blocks left out: beside
+    means in the same paragraph, or for a table row in the row itself, else in its table's header row."""
+    text = re.sub(r"```.*?```", "", text, flags=re.S).replace("**", "")
+    out = []
+    for block in re.split(r"\n\s*\n", text):
+        lines = block.strip().splitlines()
+        if lines and lines[0].startswith("|"):
+            header = set(ASSET.findall(lines[0]))
+            out += [(fig, set(ASSET.findall(row)) or header) for row in lines for fig in FIGURE.findall(row)]
+        else:
+            prose = " ".join(block.split())  # a figure may wrap across lines
+            out += [(fig, set(ASSET.findall(prose))) for fig in FIGURE.findall(prose)]
+    return out
+
+
+def disagreements(readme: str, asset_readme) -> list[str]:
+    """The README's figures that name no single asset, or that the asset's README (asset_readme(name)) lacks."""
+    bad = []
+    for fig, assets in quoted_figures(readme):
+        if len(assets) != 1:
+            bad.append(f"{fig}: names {sorted(assets) or 'no asset'} beside it; name exactly one")
+        elif fig not in " ".join(asset_readme(next(iter(assets))).replace("**", "").split()):
+            bad.append(f"{fig}: not in assets/{next(iter(assets))}/README.md")
+    return bad
+
+
+def asset_readme(name: str) -> str:
+    path = ROOT / "assets" / name / "README.md"
+    assert path.exists(), f"the README quotes a figure for assets/{name}, which has no README.md"
+    return path.read_text()
+
+
+def test_readme_figures_are_the_assets_own():
+    readme = (ROOT / "README.md").read_text()
+    assert len(quoted_figures(readme)) >= 10  # Table 1 and the f = 0 figures are checked, not skipped
+    assert disagreements(readme, asset_readme) == []
+
+
+def test_a_planted_figure_is_caught():
+    """The check itself: a changed figure, a figure moved away from its asset, a figure beside two assets."""
+    readme = (ROOT / "README.md").read_text()
+    assert "96.3 % [93.9, 97.7]" in readme and "| 0 | 7.16 s, 95 % [89, 98]" in readme
+    assert disagreements(readme.replace("96.3 % [93.9, 97.7]", "96.4 % [93.9, 97.7]"), asset_readme)
+    assert disagreements(readme.replace("| 0 | 7.16 s, 95 % [89, 98]", "| 0 | 7.16 s, 96 % [89, 98]"), asset_readme)
+    assert disagreements("A figure alone: 96.3 % [93.9, 97.7].", asset_readme)
+    assert disagreements("`assets/policy` and `assets/policy_camera`: 96.3 % [93.9, 97.7].", asset_readme)
+    assert disagreements("`assets/policy_camera`: 96.3 % [93.9, 97.7].", asset_readme) == []
 
 
 def test_readme_starts_with_the_two_commands():
