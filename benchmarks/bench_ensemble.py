@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from ptejax.util import cli
+from ptejax.util import cli, cpu
 from ptejax.pte import ensemble as E
 
 
@@ -179,6 +179,7 @@ def parse_args():
 
 def main():
     """Run, print, and write JSON."""
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     cfg = parse_args()
     dev = jax.devices()[0]
     print(f"backend {jax.default_backend()}, device {dev.device_kind}, jax {jax.__version__}, "

@@ -21,9 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mujoco import mjx
+from ptejax.util.quiet import mjx
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import env, expert
 from ptejax.closedloop import rollout
 
@@ -74,6 +74,7 @@ def row_text(r: dict) -> str:
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--batches", type=int, nargs="+", default=[1024, 4096, 64, 1])
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))

@@ -22,9 +22,9 @@ import time
 import jax
 import jax.numpy as jnp
 from jax import lax
-from mujoco import mjx
+from ptejax.util.quiet import mjx
 
-from ptejax.util import cli
+from ptejax.util import cli, cpu
 from ptejax.sim import env, render
 
 
@@ -117,6 +117,7 @@ def parse_args():
 
 def main():
     """Run every batch, print, write JSON."""
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     cfg = parse_args()
     dev = jax.devices()[0]
     print(f"backend {jax.default_backend()}, device {dev.device_kind}, jax {jax.__version__}, "

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax.util import cli, distributed, io
+from ptejax.util import cli, cpu, distributed, io
 from ptejax.sim import env
 from ptejax.pte import executor
 from ptejax.policies import act, saved
@@ -93,6 +93,7 @@ def time_c_sim(world, spec, params, norm, steps: int) -> dict:
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", default=None, help="checkpoint folder; default: a random --preset policy")
     p.add_argument("--preset", default="small", choices=sorted(act.PRESETS))

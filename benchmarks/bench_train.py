@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from ptejax.util import hlo_bytes, io, profiling
+from ptejax.util import cpu, hlo_bytes, io, profiling
 from ptejax.nn import backbone, optim
 from ptejax.data import datasets
 from ptejax.policies import act
@@ -306,6 +306,7 @@ def table(folder) -> list:
 
 def main(argv=None) -> dict:
     """Run one mode and print (and optionally save) its JSON."""
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     args = parse(argv)
     if args.table:
         return {"rows": table(args.table)}

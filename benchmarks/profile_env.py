@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax.util import cli, io, profiling
+from ptejax.util import cli, cpu, io, profiling
 from ptejax.sim import env, expert
 from ptejax.closedloop import rollout
 
@@ -52,6 +52,7 @@ def newton_as_scan(iterations: int):
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--batch", type=int, default=4096)
     p.add_argument("--steps", type=int, default=50, help="control steps from reset (the trace grows with it)")

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from ptejax.util import cli
+from ptejax.util import cli, cpu
 from ptejax.sim import env, expert, starts
 from ptejax.closedloop import collect
 
@@ -32,6 +32,7 @@ def parse_hw(s: str) -> tuple[int, int]:
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
     p.add_argument("--episodes", type=int, default=1000)

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import argparse
 
+from ptejax.util import cpu
 from ptejax.training import onpolicy
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", required=True, help="a policy folder or checkpoint")
     p.add_argument("--episodes", type=int, default=256)

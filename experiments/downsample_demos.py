@@ -21,7 +21,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax.util import io
+from ptejax.util import cpu, io
 from ptejax.data import datasets, downsample
 from ptejax.policies import saved
 from ptejax.studies import entropy
@@ -46,6 +46,7 @@ def entropy_masks(ds, proxy: str, samples: int, quantile: float, pad: int, seed:
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="the normal-speed dataset")
     p.add_argument("--out", required=True)

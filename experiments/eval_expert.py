@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import env, expert, metrics
 from ptejax.closedloop import rollout
 
@@ -53,6 +53,7 @@ def merge(paths: list) -> list:
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=256, help="episodes per condition")
     p.add_argument("--batch", type=int, default=None, help="episodes per jitted rollout (default: all at once)")

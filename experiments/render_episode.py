@@ -10,7 +10,7 @@ ptejax.studies.video.policy_video.
 """
 import argparse
 
-from ptejax.util import cli
+from ptejax.util import cli, cpu
 from ptejax.sim import env
 from ptejax.studies import video
 
@@ -43,4 +43,5 @@ def parse_args():
 
 
 if __name__ == "__main__":
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     cli.run(lambda: run(parse_args()))

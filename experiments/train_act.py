@@ -32,7 +32,7 @@ from pathlib import Path
 
 import jax
 
-from ptejax.util import checkpoint, distributed
+from ptejax.util import checkpoint, cpu, distributed
 from ptejax.sim import env
 from ptejax.nn import backbone, optim
 from ptejax.data import datasets
@@ -159,6 +159,7 @@ def eval_task(args, manifest) -> str:
 
 def main(argv=None):
     """Train; returns the final TrainState."""
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     t0 = time.time()
     parser, args = parse(argv)
     distributed.initialize()  # several hosts: one data-parallel program over all their devices

@@ -20,7 +20,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import env
 from ptejax.data import datasets
 from ptejax.policies import act, estimator, saved, probe
@@ -76,6 +76,7 @@ def stride(path, every: int) -> int:
 
 
 def main(argv=None):
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     args, ecfg = parse(argv)
     t0 = time.time()
     deadline = None if args.max_seconds is None else t0 + args.max_seconds

@@ -27,7 +27,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import env, metrics, unseen, scene, tasks
 from ptejax.pte import executor
 from ptejax.policies import saved
@@ -200,6 +200,7 @@ def write(outdir: Path, args, results: dict, rows: list[dict], walls: dict) -> N
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     args = parse()
     loaded = saved.load(args.policy)
     check_policy(args.policy, loaded[1])

@@ -5,8 +5,11 @@ from pathlib import Path
 import pytest
 
 # The suite's batches are small (<= 16 envs), below where XLA's CPU runtime deadlocked with two threads
-# (ptejax/__init__.py), so the tests keep every CPU; set before ptejax is first imported.
+# (ptejax/util/cpu.py), so the tests keep every CPU unless PTEJAX_CPU_THREADS=1 asks for the entry points' pinning.
 os.environ.setdefault("PTEJAX_CPU_THREADS", "all")
+from ptejax.util import cpu  # noqa: E402
+
+cpu.pin_if_cpu_only()  # before JAX starts its backend
 
 # JAX's persistent compilation cache only on request (PTEJAX_TEST_CACHE=DIR, for warm local reruns): writing
 # some CPU executables into it crashed a cold CI run. Subprocesses of the tests inherit it through the env.

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mujoco import mjx
+from ptejax.util.quiet import mjx
 
 from ptejax.sim import control, env, judge, scene, starts
 

@@ -1,7 +1,9 @@
 """Demonstrator episodes with and without MJX's broadphase (max_geom_pairs): the same outcomes?"""
 import sys as _s
 import jax, jax.numpy as jnp, numpy as np
+from ptejax.util import cpu
 from ptejax.sim import env, expert
+cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
 from ptejax.closedloop import rollout
 task, B, k = _s.argv[1], int(_s.argv[2]), int(_s.argv[3])
 res = {}

@@ -1,7 +1,9 @@
 """How many contact pairs have overlapping bounding spheres during demonstrator episodes (max_geom_pairs safety)."""
 import sys as _s
 import jax, jax.numpy as jnp, numpy as np
+from ptejax.util import cpu
 from ptejax.sim import env, expert
+cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
 task = _s.argv[1]; B = int(_s.argv[2])
 world = env.make(env.EnvConfig(task=task))
 m = world.model

@@ -18,7 +18,7 @@ import argparse
 
 import numpy as np
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import env
 from ptejax.data import datasets
 from ptejax.policies import estimator
@@ -42,6 +42,7 @@ def stats(e: np.ndarray) -> dict:
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     args = parse()
     params, cfg, norm, _ = estimator.load(args.estimator)
     n = (cfg.state_dim - 2) // env.BLOCK_FEATURES

@@ -28,7 +28,7 @@ import time
 import jax
 import numpy as np
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import env, starts
 from ptejax.policies import act, estimator, probe
 
@@ -92,6 +92,7 @@ def fit(args, sys_) -> tuple:
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     args = parse()
     if (args.estimator is None) == (args.fit is None):
         raise SystemExit(f"--estimator {args.estimator} / --fit {args.fit}: give exactly one")

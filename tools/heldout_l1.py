@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import env
 from ptejax.data import datasets
 from ptejax.policies import act, saved
@@ -117,6 +117,7 @@ def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int,
 
 def main(argv=None) -> dict:
     """Print and write the held-out errors."""
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policy", required=True, help="a checkpoint or an exported policy (.npz)")
     p.add_argument("--data", required=True, help="a dataset folder from collect_demos.py (not trained on)")

@@ -25,12 +25,13 @@ from pathlib import Path
 
 import jax
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import env
 from ptejax.policies import act, probe
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--settings", nargs="+", default=["64x48:1", "64x48:4"])
     p.add_argument("--resets", type=int, default=1024, help="training resets")

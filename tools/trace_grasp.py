@@ -16,7 +16,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import env
 from ptejax.pte import executor
 from ptejax.policies import saved
@@ -24,6 +24,7 @@ from ptejax.closedloop import rollout, sweep
 from ptejax.studies import grasp_trace
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", default=str(Path(__file__).resolve().parent.parent / "assets" / "policy"))
     p.add_argument("--f", type=int, nargs="+", default=[0, 5, 10])

@@ -12,7 +12,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
+from ptejax.util.quiet import mjx
 
 from ptejax.sim import scene
 

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+from ptejax.util.quiet import mjx
 
 from ptejax.sim import control, scene, starts
 from ptejax.sim.control import ACTION_DIM, ACTION_LAYOUT, ControlConfig  # noqa: F401  (re-exported)

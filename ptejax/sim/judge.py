@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
+from ptejax.util.quiet import mjx
 
 from ptejax.sim import scene, tasks
 

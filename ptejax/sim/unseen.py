@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+from ptejax.util.quiet import mjx
 
 from ptejax.sim import env, render, scene, starts, tasks
 

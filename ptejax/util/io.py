@@ -6,7 +6,7 @@ import glob
 import json
 import math
 import os
-import tempfile
+import secrets
 from pathlib import Path
 
 
@@ -14,7 +14,7 @@ def atomic_write(path: str | os.PathLike, write, binary: bool = False) -> Path:
     """Call write(file) on a temp file next to path, fsync, then rename it over path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = _create_tmp(path)
     try:
         with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})) as f:
             write(f)
@@ -25,6 +25,16 @@ def atomic_write(path: str | os.PathLike, write, binary: bool = False) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _create_tmp(path: Path) -> tuple[int, str]:
+    """A new temp file `.<name>.<random>.tmp` beside path, opened with mode 0666 less the umask (mkstemp's is 0600)."""
+    while True:
+        tmp = str(path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp")
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666), tmp
+        except FileExistsError:
+            continue
 
 
 def remove_stale_tmp(path) -> list[Path]:
