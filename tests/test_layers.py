@@ -1,5 +1,6 @@
 """The package's layers: no module imports from a layer above its own (docs/design.md draws the same order)."""
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -57,3 +58,16 @@ def test_a_planted_upward_import_is_caught():
         assert upward_imports("sim", src + "\n" + planted + "\n"), planted
     assert upward_imports("sim", src) == []
     assert upward_imports("closedloop", "from ptejax.sim import env\nfrom ptejax.closedloop import sweep") == []
+
+
+def drawn_layers(design: str) -> tuple:
+    """The layers docs/design.md's diagram draws (the code block under '## Layers'), read bottom-up."""
+    diagram = re.search(r"^## Layers\n.*?```text\n(.*?)```", design, re.S | re.M).group(1)
+    return tuple(m.group(1) for line in reversed(diagram.splitlines()) if (m := re.match(r"\s*(\w+)/\s", line)))
+
+
+def test_design_doc_draws_the_layers_in_this_order():
+    design = (PKG.parent / "docs" / "design.md").read_text()
+    assert drawn_layers(design) == LAYERS
+    swapped = design.replace(" pte/ ", " PTE_/ ").replace(" data/ ", " pte/ ").replace(" PTE_/ ", " data/ ")
+    assert drawn_layers(swapped) != LAYERS  # the check itself: two layers drawn in each other's place
