@@ -92,10 +92,10 @@ def test_manifest_mismatches(tmp_path):
     with pytest.raises(datasets.DatasetError, match="version 99, expected"):
         datasets.load(tmp_path / "ds")
     bad = json.loads(json.dumps(good))
-    bad["keys"]["state"]["shape"] = [5]
+    bad["keys"]["qpos"]["shape"] = [5]  # not normalised: the shard check, not the normalisation's, sees it
     path.write_text(json.dumps(bad))
     with pytest.raises(datasets.DatasetError,
-                       match=r"shard_00000\.npz: 'state' is float32\[\d+, 3\], manifest says"):
+                       match=r"shard_00000\.npz: 'qpos' is float32\[\d+, 4\], manifest says"):
         datasets.load(tmp_path / "ds", verify=False)
     path.write_text(json.dumps(good))
     with pytest.raises(datasets.DatasetError, match=r"keys \['nope'\] requested"):

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from ptejax.sim import control
 from ptejax.data import datasets
-from ptejax.data.interop import layout, staging
+from ptejax.data.interop import layout, safe, staging
 
 QPOS_MEANING = f"end-effector pose (eq. 6), not joint angles: {control.ACTION_LAYOUT}"
 
@@ -102,46 +102,84 @@ def episode_files(src: Path) -> list[Path]:
     files = [p for p in src.glob("episode_*.hdf5") if re.fullmatch(r"episode_\d+\.hdf5", p.name)]
     if not files:
         raise FileNotFoundError(f"{src}: no episode_<i>.hdf5 files")
-    return sorted(files, key=lambda p: int(p.stem.split("_")[1]))
+    number = {p: safe.index(int(p.stem.split("_")[1]), "episode number", p) for p in files}
+    for p in files:
+        safe.confined(src, p, "episode file")  # a symlink out is refused; the listed name keeps its number
+    return sorted(files, key=number.get)
+
+
+def node(f, name: str, path: Path):
+    """The object `name` of the open file `f` (None if absent), refused if a link on its way is not a plain one."""
+    obj = f
+    for part in name.split("/"):
+        link = obj.get(part, getlink=True) if isinstance(obj, _h5py().Group) else None
+        if link is None:
+            return None
+        if not isinstance(link, _h5py().HardLink):  # a soft link may lead to an external one; an external one out
+            raise ValueError(f"{path}: /{name} goes through a {type(link).__name__}; only plain (hard-linked) "
+                             "objects of the file itself are read")
+        obj = obj[part]
+    return obj
+
+
+def read(f, name: str, path: Path, required: bool = True):
+    """The dataset `name` of `f`, refused if it is reached through a link out or stored outside the file."""
+    obj = node(f, name, path)
+    if obj is None and not required:
+        return None
+    if obj is None:
+        raise ValueError(f"{path}: /{name} missing (ACT layout: /observations/qpos, /action)")
+    if not isinstance(obj, _h5py().Dataset) or obj.is_virtual or obj.external:
+        kind = ("a group" if not isinstance(obj, _h5py().Dataset) else "a virtual dataset" if obj.is_virtual
+                else "a dataset stored in external files")
+        raise ValueError(f"{path}: /{name} is {kind}; only datasets stored in the file itself are read")
+    return obj
 
 
 def read_episode(path: Path, fps, source_fps, eyes: dict | None) -> tuple[dict, int]:
     """One file's arrays {pose, action, state, [qpos], [images]} (valid steps) and its seed, or refuse."""
     with _h5py().File(path, "r") as f:
-        for name in ("observations/qpos", "action"):
-            if name not in f:
-                raise ValueError(f"{path}: /{name} missing (ACT layout: /observations/qpos, /action)")
         recorded = f.attrs.get("fps", source_fps)
         layout.check_fps(None if recorded is None else float(recorded), fps, path)
-        pose, action = f["observations/qpos"][()], f["action"][()]
+        pose, action = read(f, "observations/qpos", path)[()], read(f, "action", path)[()]
         layout.check_pose(pose, "/observations/qpos", path)
         layout.check_pose(action, "/action", path)
         layout.check_names(f["observations/qpos"].attrs.get("names"), f"{path}: /observations/qpos")
-        n = int(f.attrs.get("length", len(pose)))
+        n = safe.index(f.attrs.get("length", len(pose)), "length attr", path, lo=1)
         if len(action) != len(pose) or not 1 <= n <= len(pose):
             raise ValueError(f"{path}: qpos {len(pose)} steps, action {len(action)}, length attr {n}: inconsistent")
         out = {"pose": pose[:n], "action": action[:n]}
-        out["state"] = f["observations/env_state"][:n] if "observations/env_state" in f else np.zeros((n, 0))
-        if "observations/joint_qpos" in f:
-            out["qpos"] = f["observations/joint_qpos"][:n]
+        state, qpos = (read(f, f"observations/{k}", path, required=False) for k in ("env_state", "joint_qpos"))
+        out["state"] = np.zeros((n, 0)) if state is None else state[:n]
+        if qpos is not None:
+            out["qpos"] = qpos[:n]
         out = {k: v.astype(np.float32) for k, v in out.items()}
         if eyes is not None:
-            absent = [name for name in eyes.values() if f"observations/images/{name}" not in f]
+            absent = [name for name in eyes.values() if node(f, f"observations/images/{name}", path) is None]
             if absent:
-                raise ValueError(f"{path}: cameras {absent} missing (has {sorted(f.get('observations/images', {}))})")
-            frames = {eye: f[f"observations/images/{name}"][:n] for eye, name in eyes.items()}
+                raise ValueError(f"{path}: cameras {absent} missing (has {cameras_of(f, path)})")
+            frames = {eye: read(f, f"observations/images/{name}", path)[:n] for eye, name in eyes.items()}
             bad = {eye: (x.dtype.name, list(x.shape)) for eye, x in frames.items()
                    if x.dtype != np.uint8 or x.ndim != 4 or x.shape[3] != 3 or x.shape != frames[layout.EYES[0]].shape}
             if bad:
                 raise ValueError(f"{path}: cameras {bad}: need uint8 (T, H, W, 3), one size for all six eyes")
             out["images"] = layout.join_eyes(frames)
-        return out, int(f.attrs.get("seed", int(path.stem.split("_")[1])))
+        seed = f.attrs.get("seed", int(path.stem.split("_")[1]))
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not -2**63 <= int(seed) < 2**63:
+            raise ValueError(f"{path}: seed attr {seed!r} is not an int64")
+        return out, int(seed)
+
+
+def cameras_of(f, path: Path) -> list[str]:
+    """Camera names under /observations/images of an open file (its group reached by plain links only)."""
+    group = node(f, "observations/images", path)
+    return [] if group is None else sorted(group)
 
 
 def cameras_in(path: Path) -> list[str]:
     """Camera names under /observations/images of one file."""
     with _h5py().File(path, "r") as f:
-        return sorted(f["observations/images"]) if "observations/images" in f else []
+        return cameras_of(f, path)
 
 
 def import_(src, dest, *, fps, source_fps=None, images: bool | None = None, camera_map: dict | None = None,

@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from ptejax.util import io
 from ptejax.data import datasets
-from ptejax.data.interop import layout, mp4, staging
+from ptejax.data.interop import layout, mp4, safe, staging
 from ptejax.data.interop.stats import aggregate_stats, image_stats, to_lists, vector_stats
 
 CODEBASE_VERSION = "v3.0"
@@ -183,10 +183,15 @@ def export(src, dest, *, fps=None, task: str = DEFAULT_TASK, robot_type: str = R
 
 def read_info(src: Path) -> dict:
     """meta/info.json of a LeRobotDataset v3.x folder, or refuse."""
-    path = src / "meta/info.json"
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: not a LeRobotDataset (no meta/info.json)")
-    info = json.loads(path.read_text())
+    if not (src / "meta/info.json").exists():
+        raise FileNotFoundError(f"{src / 'meta/info.json'}: not a LeRobotDataset (no meta/info.json)")
+    path = safe.inside(src, "meta/info.json", "metadata file")
+    try:
+        info = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
+        raise ValueError(f"{path}: expected a JSON object with a 'features' object")
     version = str(info.get("codebase_version"))
     if not version.startswith("v3."):
         raise ValueError(f"{path}: codebase_version {version!r}, expected v3.x (convert older datasets with "
@@ -219,11 +224,24 @@ def column(table, name: str, dim: int | None) -> np.ndarray:
 
 
 def read_table(src: Path, rel: str):
-    """One parquet file of the dataset, as a pyarrow table."""
+    """One parquet file of the dataset (`rel` confined to `src`), as a pyarrow table."""
     _, pq = _arrow()
-    if not (src / rel).exists():
+    path = safe.inside(src, rel, "data file")
+    if not path.is_file():
         raise FileNotFoundError(f"{src / rel}: listed in meta/episodes but missing")
-    return pq.read_table(src / rel)
+    return pq.read_table(path)
+
+
+def check_episode(ep: dict, names: list[str], where) -> dict:
+    """An episodes row with its integers and timestamps checked (episode_index, length, locations)."""
+    for name in ["episode_index", "length", *names]:
+        if name not in ep:
+            raise ValueError(f"{where}: episode row lacks {name!r}")
+        if name.endswith("from_timestamp"):
+            ep[name] = safe.seconds(ep[name], name, where)
+        else:
+            ep[name] = safe.index(ep[name], name, where, lo=1 if name == "length" else 0)
+    return ep
 
 
 def episodes_of(src: Path) -> list[dict]:
@@ -234,7 +252,7 @@ def episodes_of(src: Path) -> list[dict]:
         raise FileNotFoundError(f"{src / 'meta/episodes'}: no episode metadata")
     rows = []
     for f in files:
-        t = pq.read_table(f)
+        t = pq.read_table(safe.confined(src, f, "episode metadata file"))
         rows += t.select([c for c in t.column_names if not c.startswith("stats/")]).to_pylist()
     return sorted(rows, key=lambda r: r["episode_index"])
 
@@ -242,11 +260,18 @@ def episodes_of(src: Path) -> list[dict]:
 def read_episodes(src: Path, info: dict, eyes: dict | None):
     """Yield (arrays {key: (T, ...)}, seed) per episode: vector features and, with eyes, the images."""
     feats, fps = info["features"], info["fps"]
+    where = src / "meta/info.json"
+    chunks = safe.index(info.get("chunks_size", CHUNKS_SIZE), "chunks_size", where, lo=1)
     keys = {k: name for k, name in VECTORS.items() if name in feats}
+    located = ["data/chunk_index", "data/file_index"] + [f"videos/{IMAGE_PREFIX + name}/{s}" for name in (eyes or {}).values()
+                                                         for s in ("chunk_index", "file_index", "from_timestamp")]
     cache, reader = {}, mp4.Reader()
     for ep in episodes_of(src):
+        ep = check_episode(ep, located, src / "meta/episodes")
         e, n = ep["episode_index"], ep["length"]
-        rel = info["data_path"].format(chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"])
+        at = {"episode_index": e, "episode_chunk": e // chunks}
+        rel = safe.fill(info.get("data_path"), {**at, "chunk_index": ep["data/chunk_index"],
+                                                "file_index": ep["data/file_index"]}, f"{where}: data_path")
         if rel not in cache:
             cache.clear()  # episodes come file after file: keep one file's table in memory
             t = read_table(src, rel)
@@ -266,8 +291,9 @@ def read_episodes(src: Path, info: dict, eyes: dict | None):
             frames = {}
             for eye, name in eyes.items():
                 key = IMAGE_PREFIX + name
-                path = src / info["video_path"].format(video_key=key, chunk_index=ep[f"videos/{key}/chunk_index"],
-                                                       file_index=ep[f"videos/{key}/file_index"])
+                rel = safe.fill(info.get("video_path"), {**at, "video_key": key, "chunk_index": ep[f"videos/{key}/chunk_index"],
+                                                         "file_index": ep[f"videos/{key}/file_index"]}, f"{where}: video_path")
+                path = safe.inside(src, rel, "video file")
                 frames[eye] = reader.read(path, round(ep[f"videos/{key}/from_timestamp"] * fps), n, fps)
             arrays["images"] = layout.join_eyes(frames)
         yield arrays, ep.get("seed", e)
@@ -284,6 +310,8 @@ def import_(src, dest, *, fps, images: bool | None = None, camera_map: dict | No
     """
     src = Path(src)
     info = read_info(src)
+    total = info.get("total_episodes")
+    total = None if total is None else safe.index(total, "total_episodes", src / "meta/info.json", lo=1)
     feats = info["features"]
     layout.check_fps(info.get("fps"), fps, src / "meta/info.json")
     check_features(feats, src / "meta/info.json")
@@ -301,4 +329,4 @@ def import_(src, dest, *, fps, images: bool | None = None, camera_map: dict | No
     config = {"imported_from": {"format": "LeRobotDataset", "codebase_version": info["codebase_version"],
                                 "path": str(src), "robot_type": info.get("robot_type")},
               "ctrl_hz": float(fps), "cameras": eyes}
-    return staging.write_dataset(dest, config, read_episodes(src, info, eyes), info.get("total_episodes"), progress)
+    return staging.write_dataset(dest, config, read_episodes(src, info, eyes), total, progress)

@@ -89,7 +89,7 @@ class Reader:
     def _open(self, path):
         """(Re)start decoding `path` from its first frame."""
         self.close()
-        self.container = _av().open(str(path))
+        self.container = _av().open(str(path), format="mp4")  # never sniffed: a playlist named .mp4 would read other files
         stream = self.container.streams.video[0]
         self.tb, self.rate = stream.time_base, stream.average_rate
         self.frames, self.path, self.next = self.container.decode(stream), path, 0

@@ -49,12 +49,22 @@ def pad_episodes(episodes: list[dict]) -> tuple[dict, np.ndarray]:
     return out, lengths
 
 
+def check_finite(arrays: dict, e: int) -> None:
+    """Refuse an imported episode with NaN or inf in its numbers (they would poison the normalisation)."""
+    for k, x in arrays.items():
+        if x.dtype.kind == "f" and not np.isfinite(x).all():
+            raise ValueError(f"imported episode {e}: {k!r} has {int((~np.isfinite(x)).sum())} non-finite values; "
+                             "only finite numbers import")
+
+
 def write_dataset(dest, config: dict, episodes, total: int | None = None, progress: bool = False) -> dict:
     """Write an iterable of (arrays {key: (T, ...)}, seed) episodes as a ptejax dataset, atomically."""
     with staged(dest) as tmp:
         writer = datasets.DatasetWriter(tmp, config)
         batch, seeds = [], []
-        for arrays, seed in tqdm(episodes, total=total, desc="import", unit="episode", disable=not progress):
+        for e, (arrays, seed) in enumerate(tqdm(episodes, total=total, desc="import", unit="episode",
+                                                disable=not progress)):
+            check_finite(arrays, e)
             batch.append(arrays)
             seeds.append(seed)
             if len(batch) == SHARD_EPISODES:
