@@ -186,17 +186,17 @@ STEPS = ("reference", "fused")  # the original step, and the fused one (bf16 act
 def runtime(step: str = "fused", bf16: bool = False, fused_attention: bool = False) -> dict:
     """Runtime field overrides of the "reference" step (the original) or the "fused" one, in bf16 or float32.
 
-    fused_attention (a GPU): the fused bf16 step's attention by cuDNN's fused kernel (1.10x the base step
-    on an H100, experiments/RESULTS.md); elsewhere it has no effect."""
+    fused_attention (a GPU): the fused bf16 step's attention by cuDNN's fused kernel, so the scores never reach
+    memory (timed in experiments/RESULTS.md); elsewhere it has no effect."""
     if step not in STEPS:
         raise ValueError(f"step={step!r}; expected one of {STEPS}")
     dtype = "bfloat16" if bf16 else "float32"
     if step == "reference":
         return {"matmul_dtype": dtype, "act_dtype": "float32", "conv_impl": "lax", "fuse_qkv": False,
                 "scan_layers": False}
-    # Stacks unrolled: on an H100 the lax.scan over layers cost the base step 10 ms of 38 (copies of the
-    # stacked carries in the backward pass), more than any other lever gained. Convolutions by cuDNN, the stem
-    # too: the im2col stem's patch stack was 0.9 ms of a 23.5 ms base step on an H200 (experiments/RESULTS.md).
+    # Stacks unrolled: the lax.scan over layers copies its stacked carries in the backward pass, which cost more
+    # than any other lever gained. Convolutions by cuDNN, the stem too: im2col's patch stack is one of the step's
+    # longest kernels (both timed in experiments/RESULTS.md).
     return {"matmul_dtype": dtype, "act_dtype": dtype, "conv_impl": "lax", "fuse_qkv": True, "scan_layers": False,
             "attn_impl": "cudnn" if fused_attention and bf16 else "einsum"}
 
