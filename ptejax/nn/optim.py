@@ -35,8 +35,8 @@ class AdamWConfig:
     total_steps: int = 0  # 0: constant lr after warmup; else cosine decay to min_lr_ratio * lr
     min_lr_ratio: float = 0.1
     # True: ONE update over all leaves concatenated (the same arithmetic) instead of a kernel or two per leaf:
-    # per leaf, AdamW took 1.2 ms of the base step's 23.5 ms on an H200 for ~0.1 ms of memory traffic. Not yet
-    # timed on a GPU (the `flatopt` row of jobs/train_bench.sh), so off by default.
+    # hundreds of small per-leaf kernels take far longer than the few bytes they move. Off by default until it
+    # is timed (the `flatopt` row of jobs/train_bench.sh; experiments/RESULTS.md).
     flat: bool = False
 
     def __post_init__(self):
