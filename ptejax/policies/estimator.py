@@ -27,8 +27,8 @@ from ptejax.data.datasets import STD_FLOOR
 from ptejax.nn.layers import materialize
 
 KIND = "state_estimator"
-DIVERGED = 100.0  # a call's loss this many times the lowest so far: the fit has diverged (on an H200, a jump
-# from 0.057 to 7e9 within 1,000 steps at lr 5e-4, and the fit never came back below 0.7)
+DIVERGED = 100.0  # a call's loss this many times the lowest so far: the fit has diverged (a jump
+# from 0.057 to 7e9 within 1,000 steps at lr 5e-4 never came back below 0.7)
 LAYOUT = ("backbone", "cnn_channels", "gn_groups", "resnet_width", "image_hw", "image_supersample", "state_dim",
           "estimator_hidden", "estimator_keypoints")
 
