@@ -1,5 +1,6 @@
 """The README: its two commands, its quickstart runs as written (with fewer control steps), and every success
 figure it quotes for a shipped asset is the one that asset's README gives."""
+import csv
 import re
 from pathlib import Path
 
@@ -69,6 +70,31 @@ def test_a_planted_figure_is_caught():
     assert disagreements("A figure alone: 96.3 % [93.9, 97.7].", asset_readme)
     assert disagreements("`assets/policy` and `assets/policy_camera`: 96.3 % [93.9, 97.7].", asset_readme)
     assert disagreements("`assets/policy_camera`: 96.3 % [93.9, 97.7].", asset_readme) == []
+
+
+def table1_mismatches(readme: str) -> list[str]:
+    """Table 1's success figures and times that its raw folder's table.csv (named under '## Table 1') does not give."""
+    section = readme[readme.index("## Table 1"):]
+    section = section[:section.index("\n## ")]
+    raw = re.search(r"Raw: `(results/[^`]+?)/?`", section).group(1)
+    rows = {r.split("|")[1].strip(): r for r in section.splitlines() if re.match(r"\| \d+ \|", r)}
+    bad = []
+    for rec in csv.DictReader((ROOT / raw / "table.csv").open()):
+        pct = lambda k: f"{100 * float(rec[k]):.0f}"
+        fig = f"{pct('success')} % [{pct('success_lo')}, {pct('success_hi')}]"
+        time = f"{float(rec['time_mean_s']):.2f} s" if rec["time_mean_s"] else "—"
+        cells = rows.get(rec["f"], "").split("|")
+        cell = cells[2] if rec["label"] == "basic" else cells[4] if len(cells) > 4 else ""
+        if not cell.strip().startswith(f"{time}, {fig}"):
+            bad.append(f"f = {rec['f']}, {rec['label']}: {raw}/table.csv gives {time}, {fig}; the README {cell.strip()!r}")
+    return bad
+
+
+def test_table1_is_its_raw_table():
+    readme = (ROOT / "README.md").read_text()
+    assert table1_mismatches(readme) == []
+    assert table1_mismatches(readme.replace("| 10 | 8.14 s, 52 % [42, 62]", "| 10 | 8.14 s, 53 % [42, 62]"))
+    assert table1_mismatches(readme.replace("6.82 s, 14 % [9, 22]", "6.80 s, 14 % [9, 22]"))
 
 
 def test_readme_starts_with_the_two_commands():
