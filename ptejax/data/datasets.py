@@ -21,13 +21,17 @@ and loads with np.load(allow_pickle=False). manifest.json:
      "shards": [{"file": "shard_00000.npz", "sha256": "...", "episodes": E, "steps": N,
                  "lengths": [...], "seeds": [...]}, ...],
      "n_episodes": ..., "n_steps": ...,
-     "norm": {"pose"|"state"|"action": {"mean": [...], "std": [...]}}}   # over all valid steps
+     "norm": {"pose"|"state"|"action": {"mean": [...], "std": [...]}},   # over all valid steps
+     "norm_sha256": "..."}                   # of the norm's canonical JSON (norm_digest)
 
 Files not listed in the manifest (stray shards, `.tmp` partial writes) are never read, and a
 manifest entry that is not a plain file name inside the folder ("../x.npz", "/abs.npz") is
 refused; a listed file whose sha256, keys, shapes or step counts differ from the manifest is an
 error naming the file. A writer removes the temp files an earlier, killed writer left. Normalisation std is floored at STD_FLOOR so constant dimensions (a closed gripper, a fixed
-axis of a rotation matrix) stay finite.
+axis of a rotation matrix) stay finite. The normalisation is covered by norm_sha256, recorded at
+write time and checked at every load (the shard checksums do not cover it), and refused unless
+every mean and std is finite, every std > 0 and their shapes are the keys'; `rehash` recomputes
+the normalisation of a dataset written without the hash from its (checksummed) shards.
 
 Training examples (`sample`): a uniformly drawn valid step t of an episode, the observations at
 t-1 and t (t-1 clamps to t at the episode start), actions t .. t+k-1 (indices past the episode end
@@ -81,6 +85,48 @@ def norm_from_json(d) -> Normalizer:
     return {k: {s: np.asarray(v, np.float32) for s, v in st.items()} for k, st in d.items()}
 
 
+def norm_digest(norm_json: dict) -> str:
+    """sha256 of a JSON normalisation in canonical form (sorted keys, no spaces)."""
+    return hashlib.sha256(json.dumps(norm_json, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def check_norm(norm: Normalizer, where, shapes: dict | None = None, error=ValueError) -> None:
+    """Refuse (raise `error`) a normalisation with non-finite values, std <= 0, or shapes other than `shapes` {key: [D]}."""
+    for k in NORMALISED:
+        if k not in norm or not {"mean", "std"} <= set(norm[k]):
+            raise error(f"{where}: normalisation lacks {k!r} mean/std (has {sorted(norm)})")
+        mean, std = np.asarray(norm[k]["mean"]), np.asarray(norm[k]["std"])
+        want = list(mean.shape) if shapes is None else list(shapes[k])
+        if list(mean.shape) != want or list(std.shape) != want:
+            raise error(f"{where}: normalisation of {k!r} has mean {list(mean.shape)}, std {list(std.shape)}; "
+                        f"expected {want}")
+        bad = np.flatnonzero(~(np.isfinite(mean) & np.isfinite(std) & (std > 0)))
+        if bad.size:
+            i = int(bad[0])
+            raise error(f"{where}: normalisation of {k!r}, dimension {i}: mean {mean.reshape(-1)[i]}, std "
+                        f"{std.reshape(-1)[i]}; need finite values and std > 0")
+
+
+def accumulate(sums: dict, arrays: dict) -> dict:
+    """Running [count, sum, sum of squares] (float64) of the normalised keys, updated by one shard's steps."""
+    out = dict(sums)
+    for k in NORMALISED:
+        x = arrays[k].astype(np.float64)
+        c, s, q = out.get(k, (0, 0.0, 0.0))
+        out[k] = (c + len(x), s + x.sum(0), q + np.square(x).sum(0))
+    return out
+
+
+def norm_of(sums: dict) -> Normalizer:
+    """Mean and floored std from accumulated sums."""
+    out = {}
+    for k, (c, s, q) in sums.items():
+        mean = s / c
+        std = np.sqrt(np.maximum(q / c - np.square(mean), 0.0))
+        out[k] = {"mean": mean.astype(np.float32), "std": np.maximum(std, STD_FLOOR).astype(np.float32)}
+    return out
+
+
 # ----------------------------------------------------------------------------- writer
 
 
@@ -129,10 +175,7 @@ class DatasetWriter:
         seeds = np.asarray(seeds, np.int64)
         self.keys = self.check(episodes, lengths)
         arrays = {k: valid_steps(np.asarray(x), lengths) for k, x in episodes.items()}
-        for k in NORMALISED:
-            x = arrays[k].astype(np.float64)
-            c, s, q = self.sums.get(k, (0, 0.0, 0.0))
-            self.sums[k] = (c + len(x), s + x.sum(0), q + np.square(x).sum(0))
+        self.sums = accumulate(self.sums, arrays)
         name = f"shard_{len(self.shards):05d}.npz"
         io.atomic_write(self.dir / name, lambda f: np.savez(f, lengths=lengths, seeds=seeds, **arrays), binary=True)
         self.shards.append({"file": name, "sha256": sha256(self.dir / name),
@@ -141,12 +184,7 @@ class DatasetWriter:
 
     def norm(self) -> Normalizer:
         """Mean and floored std over all valid steps written so far."""
-        out = {}
-        for k, (c, s, q) in self.sums.items():
-            mean = s / c
-            std = np.sqrt(np.maximum(q / c - np.square(mean), 0.0))
-            out[k] = {"mean": mean.astype(np.float32), "std": np.maximum(std, STD_FLOOR).astype(np.float32)}
-        return out
+        return norm_of(self.sums)
 
     def close(self) -> dict:
         """Write manifest.json (atomically, last) and return it."""
@@ -155,6 +193,7 @@ class DatasetWriter:
         manifest = {"format": FORMAT, "version": VERSION, "config": self.config, "keys": self.keys,
                     "shards": self.shards, "n_episodes": sum(s["episodes"] for s in self.shards),
                     "n_steps": sum(s["steps"] for s in self.shards), "norm": norm_to_json(self.norm())}
+        manifest["norm_sha256"] = norm_digest(manifest["norm"])
         io.write_json(self.dir / MANIFEST, manifest)
         return manifest
 
@@ -179,8 +218,8 @@ class Dataset:
         return hashlib.sha256("".join(s["sha256"] for s in self.manifest["shards"]).encode()).hexdigest()
 
 
-def read_manifest(path) -> dict:
-    """Read and check manifest.json of a dataset directory."""
+def read_manifest(path, norm: bool = True) -> dict:
+    """Read and check manifest.json of a dataset directory (norm=False: all but its normalisation)."""
     path = Path(path) / MANIFEST
     if not path.exists():
         raise FileNotFoundError(f"{path}: no manifest (not a dataset, or its writer never closed)")
@@ -198,7 +237,24 @@ def read_manifest(path) -> dict:
         name = e.get("file") if isinstance(e, dict) else None
         if not (isinstance(name, str) and name == Path(name).name and name not in ("", ".", "..")):
             raise DatasetError(f"{path}: shard entry {name!r} is not a plain file name in the dataset folder")
+    if norm:
+        check_manifest_norm(m, path)
     return m
+
+
+def check_manifest_norm(m: dict, path) -> None:
+    """Refuse a manifest whose normalisation differs from its norm_sha256, or is not finite with std > 0."""
+    if "norm_sha256" not in m:
+        raise DatasetError(f"{path}: no norm_sha256 (written before the normalisation was hashed); "
+                           f"datasets.rehash({str(path.parent)!r}) recomputes it from the shards")
+    if (digest := norm_digest(m["norm"])) != m["norm_sha256"]:
+        raise DatasetError(f"{path}: the normalisation's sha256 {digest[:16]}... does not match norm_sha256 "
+                           f"{str(m['norm_sha256'])[:16]}... recorded when it was written (edited?)")
+    try:
+        norm, shapes = norm_from_json(m["norm"]), {k: m["keys"][k]["shape"] for k in NORMALISED}
+    except (KeyError, TypeError, AttributeError, ValueError) as e:
+        raise DatasetError(f"{path}: malformed normalisation or keys ({e!r})") from None
+    check_norm(norm, path, shapes, DatasetError)
 
 
 def read_shard(path, entry, keys, spec, verify):
@@ -254,6 +310,19 @@ def load(path, keys=None, verify=True, every: int = 1) -> Dataset:
     seeds = np.concatenate([np.asarray(e["seeds"], np.int64) for e in m["shards"]])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     return Dataset(arrays, starts, lengths, seeds, norm_from_json(m["norm"]), m)
+
+
+def rehash(path) -> dict:
+    """Recompute a dataset's normalisation from its (checksummed) shards and record it with its norm_sha256."""
+    path = Path(path)
+    m = read_manifest(path, norm=False)
+    sums = {}
+    for e in m["shards"]:
+        sums = accumulate(sums, read_shard(path / e["file"], e, NORMALISED, m["keys"], verify=True))
+    m["norm"] = norm_to_json(norm_of(sums))
+    m["norm_sha256"] = norm_digest(m["norm"])
+    io.write_json(path / MANIFEST, m)
+    return m
 
 
 def from_episodes(episodes: dict, lengths, seeds=None, config=None) -> Dataset:

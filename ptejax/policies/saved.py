@@ -50,6 +50,7 @@ def load(path) -> tuple:
         norm = datasets.norm_from_json(meta["norm"])
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise checkpoint.CheckpointError(f"{file}: bad normalisation metadata ({e!r})") from None
+    datasets.check_norm(norm, file, error=checkpoint.CheckpointError)  # std <= 0 or NaN would poison every input
     like = jax.eval_shape(lambda: act.init(jax.random.PRNGKey(0), cfg))
     if meta.get("params_dtype") == "float16":  # a half-size export: upcast to the model's dtype
         flat = {k: v.astype(np.float32) if v.dtype == np.float16 else v for k, v in flat.items()}
