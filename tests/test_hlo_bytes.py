@@ -38,3 +38,14 @@ def test_the_bound_is_the_larger_of_compute_and_memory():
 def test_text_without_an_entry_is_refused():
     with pytest.raises(ValueError, match="no ENTRY computation"):
         hlo_bytes.kernel_bytes("HloModule m\n")
+
+
+def test_a_custom_calls_scratch_workspace_is_not_traffic():
+    """A cuDNN-style custom call returns (result, u8[n] scratch): the scratch is the library's, not DRAM traffic."""
+    text = """HloModule m
+ENTRY %main (p: f32[100]) -> (f32[10], u8[1000000]) {
+  %p = f32[100]{0} parameter(0)
+  ROOT %cc = (f32[10]{0}, u8[1000000]{0}) custom-call(%p), custom_call_target="__cudnn$convForward"
+}
+"""
+    assert hlo_bytes.kernel_bytes(text)["bytes"] == 400 + 40

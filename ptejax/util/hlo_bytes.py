@@ -4,7 +4,7 @@ Each kernel (a fusion, a custom call such as a cuDNN convolution or a cuBLAS GEM
 standalone slice) reads its operands and writes its results once, and nothing stays in L2 from one
 kernel to the next: the sum is what the program must move with the fusion XLA chose, a floor on the
 kernels' real traffic only where a kernel re-reads, and independent of XLA's cost analysis (which
-skips custom calls). Slicing is counted by what it touches: an operand a fusion reads only through
+skips custom calls; their u8 scratch workspaces are left out). Slicing is counted by what it touches: an operand a fusion reads only through
 (dynamic-)slices or gathers counts the slices, and a fusion ending in a dynamic-update-slice writes
 the update, not the whole buffer it updates in place. Loops count their body `known_trip_count`
 times. Bound = max(FLOPs / peak, bytes / bandwidth): a roofline takes the larger.
@@ -112,7 +112,9 @@ def kernel_bytes(hlo_text: str) -> dict:
             if op in FREE:
                 continue
             ins = [sizes.get(o, 0.0) for o in _operands(rest)]
-            out = shape_bytes(shape)
+            # a custom call's (result, u8[n]) tuple: the u8 buffer is the library's scratch, not traffic
+            out = shape_bytes(re.sub(r"u8\[[\d,]*\](\{[^}]*\})?", "", shape) if op == "custom-call" and shape.startswith("(")
+                              else shape)
             if op == "fusion":
                 called = re.search(r"calls=%?([\w.\-]+)", rest).group(1)
                 b = _fusion_bytes(comps[called], ins, out)
