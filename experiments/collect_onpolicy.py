@@ -5,7 +5,8 @@
 
 What a camera state estimator meets when a policy acts on it (ptejax/training/onpolicy.py): pass the folders to
 train_estimator.py --data beside the demonstrations (DAgger for the estimator). Episode i: key
-fold_in(PRNGKey(seed), i), condition i % 4; each cut --tail steps after its first success.
+keys.episode("onpolicy", seed, i) (recorded in the manifest), condition i % 4; each cut --tail steps
+after its first success.
 """
 from __future__ import annotations
 

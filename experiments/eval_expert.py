@@ -21,7 +21,7 @@ import numpy as np
 
 from ptejax.util import cli, cpu, io
 from ptejax.sim import env, expert, metrics
-from ptejax.closedloop import rollout
+from ptejax.closedloop import rollout, sweep
 
 
 def evaluate(task: str, per_condition: int, seed: int, ecfg: expert.ExpertConfig | None = None,
@@ -31,7 +31,7 @@ def evaluate(task: str, per_condition: int, seed: int, ecfg: expert.ExpertConfig
     ecfg = ecfg or expert.ExpertConfig.for_task(task)
     n = 4 * per_condition
     batch = batch or n
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    keys = sweep.episode_keys(seed, range(n))  # the policies' evaluation episodes: paired comparisons
     conds = jnp.arange(n) % 4
     t0 = time.time()
     outs = []

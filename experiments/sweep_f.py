@@ -21,7 +21,7 @@ import numpy as np
 from ptejax.util import cli, distributed, io
 from ptejax.sim import env
 from ptejax.policies import saved
-from ptejax.closedloop import rollout, sweep
+from ptejax.closedloop import evaluate, rollout, sweep
 
 DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy_camera"  # cameras + arm pose
 PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20: (2.418, 75)}
@@ -110,6 +110,7 @@ def main():
     try:
         _, act_cfg, _ = saved.load(args.policy)
         sweep.validate(args.f, args.m, args.episodes, act_cfg.chunk)
+        evaluate.check_policy(args.policy, args.seed)  # never on resets it was trained on
     except ValueError as e:
         p.error(str(e))
     on_cpu = jax.default_backend() == "cpu"

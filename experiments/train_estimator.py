@@ -4,10 +4,11 @@
         --out runs/estimator --compose assets/policy
 
 Trains on every frame of --data's demonstrations (one dataset or several of one image layout) but the
-last dataset's last --held episodes (plus --resets fresh
-resets of the data's task: more layouts for one render each; --every K keeps every K-th frame), reports the estimate's errors on the held
-episodes (block position in mm with the block still, as during the approach, and moved; yaw; colour
-and flags), and writes OUT/estimator.npz, OUT/errors.json, OUT/loss.csv, OUT/config.json. With
+last dataset's last --held episodes (plus --resets fresh resets of the data's task, keys.episode("estimator",
+--seed, i): more layouts for one render each; --every K keeps every K-th frame), reports the estimate's
+errors on the held episodes (block position in mm with the block still, as during the approach, and
+moved; yaw; colour and flags), and writes OUT/estimator.npz (its report records every set of episodes
+and resets it trained on: keys.record), OUT/errors.json, OUT/loss.csv, OUT/config.json. With
 --compose POLICY it also writes OUT/policy/ckpt.npz: that state policy reading the estimate instead of
 the simulator's state (saved.compose; --half stores float16), a camera policy that sweep_f.py runs.
 """
@@ -17,10 +18,9 @@ import argparse
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
-from ptejax.util import cli, cpu, io
+from ptejax.util import cli, cpu, io, keys
 from ptejax.sim import env
 from ptejax.data import datasets
 from ptejax.policies import act, estimator, saved, probe
@@ -82,6 +82,7 @@ def main(argv=None):
     deadline = None if args.max_seconds is None else t0 + args.max_seconds
     *train_sets, ds = [datasets.load(d, keys=["state", "images"], every=stride(d, args.every)) for d in args.data]
     seeds = [o.manifest["config"]["collector"]["seed"] for o in train_sets + [ds]]
+    resets = [r for o in train_sets + [ds] for r in keys.recorded(o.manifest["config"])]  # for the report
     # Datasets written before the env numbered blocks visually record no order: theirs was random.
     labels = estimator.label_order(o.manifest["config"].get("block_order", "random") for o in train_sets + [ds])
     m = ds.manifest["config"]
@@ -103,10 +104,11 @@ def main(argv=None):
     held_images, held_state = ds.arrays["images"][cut:].copy(), ds.arrays["state"][cut:].copy()
     del train_sets, ds.arrays  # the frames live on in the concatenation (and on the device): no third copy
     task = next(name for name, n in env.TASKS.items() if n == n_blocks)
-    for n, jitter, k in ((args.resets, 0.0, args.seed + 1), (args.posed_resets, args.arm_jitter, args.seed + 2)):
+    for n, jitter, purpose in ((args.resets, 0.0, "estimator"), (args.posed_resets, args.arm_jitter, "estimator_posed")):
         if n:
             world = env.make(env.EnvConfig(task=task, image_hw=hw, image_supersample=ss))
-            r_img, r_state = probe.frames(world, jax.random.split(jax.random.PRNGKey(k), n), batch=256, arm_jitter=jitter)
+            r_img, r_state = probe.frames(world, keys.episodes(purpose, args.seed, range(n)), batch=256, arm_jitter=jitter)
+            resets.append(keys.record(purpose, args.seed, n))
             images, state = np.concatenate([images, r_img]), np.concatenate([state, r_state])
     if labels == "canonical":
         state, held_state = estimator.canonical(state, n_blocks), estimator.canonical(held_state, n_blocks)
@@ -120,10 +122,11 @@ def main(argv=None):
     norm = estimator.state_norm(state, n_blocks, args.position_std)
     init = None if args.init_backbone is None else {"backbone": probe.backbone_params(args.init_backbone, cfg)}
     if args.init_from:
-        init, icfg, norm, _ = estimator.load(args.init_from)
+        init, icfg, norm, imeta = estimator.load(args.init_from)
+        resets += keys.recorded(imeta.get("report", {}))  # what the start was trained on counts too
         if any(getattr(icfg, k) != getattr(cfg, k) for k in estimator.LAYOUT):
             raise ValueError(f"--init-from {args.init_from}: its layout is not this data's and --like's")
-    res = estimator.fit(jax.random.PRNGKey(args.seed), cfg, ecfg, images, state, norm,
+    res = estimator.fit(keys.stream("fit_estimator", args.seed), cfg, ecfg, images, state, norm,
                         deadline=deadline, start=init)
     t_done = time.time() - t0
     pred = estimator.predict(res["params"], cfg, norm, held_images)
@@ -132,7 +135,7 @@ def main(argv=None):
     out = Path(args.out)
     report = {"held_episodes": args.held, "train_episodes": n_eps, "train_resets": args.resets, "train_posed_resets": args.posed_resets,
               "train_frames": len(images), "train_frames_off_table": n_off, "steps": res["steps"], "diverged_at": res["diverged_at"],
-              "block_labels": labels, **errs}
+              "block_labels": labels, keys.FIELD: resets, **errs}
     estimator.save(out / "estimator.npz", res["params"], cfg, norm, report)
     io.write_json(out / "errors.json", report)
     io.write_csv(out / "loss.csv", [{"step": (i + 1) * ecfg.steps_per_call, "loss": v} for i, v in enumerate(res["loss"])])

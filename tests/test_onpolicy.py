@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ptejax.util import keys
 from ptejax.training import onpolicy
 
 
@@ -65,10 +66,11 @@ def test_collected_frames_replay_through_the_env(tmp_path):
                      seconds=0.5, progress=False)
     ds = datasets.load(tmp_path / "d")
     assert list(ds.lengths) == [10] * 4 and ds.manifest["config"]["collector"]["kind"] == "closed_loop"
+    assert ds.manifest["config"][keys.FIELD] == [{"purpose": "onpolicy", "seed": 7, "episodes": 4}]
     world = env.make(env.EnvConfig(task="single", image_hw=(16, 16), max_seconds=0.5))
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     for i in (0, 3):
-        s = reset(world, jax.random.fold_in(jax.random.PRNGKey(7), i), jnp.int32(i % 4))
+        s = reset(world, keys.episode("onpolicy", 7, i), jnp.int32(i % 4))
         t0 = ds.starts[i]
         np.testing.assert_array_equal(ds.arrays["images"][t0], np.asarray(s.obs["images"]))
         for t in range(9):

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptejax.util import checkpoint, runlog
+from ptejax.util import checkpoint, keys, runlog
 from ptejax.nn import optim
 from ptejax.data import datasets
 from ptejax.policies import act, saved
@@ -111,7 +111,7 @@ def test_resume_refuses_another_config(dataset, full_run):
 
 def first_reads(dataset, start=5):
     """(step s >= start, an action index) such that step s's batch reads that action and no earlier step did."""
-    k_train = jax.random.split(jax.random.PRNGKey(TCFG.seed))[1]  # as train.fit derives it
+    k_train = jax.random.split(keys.stream("train", TCFG.seed))[1]  # as train.fit derives it
     dev = datasets.to_device(dataset)
     seen = lambda s: np.unique(np.asarray(datasets.sample_indices(  # step s's key is fold_in(k_train, s - 1)
         jax.random.split(jax.random.fold_in(k_train, s - 1))[0], dev, TCFG.batch, CFG.chunk, CFG.n_obs)[1]))

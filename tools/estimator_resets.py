@@ -6,6 +6,7 @@ At a reset every block rests in its start slot, in full view: the easiest frame 
 block's position error (mm; median, mean), the error under the best renumbering of the blocks (whether the
 estimate finds the blocks but numbers them wrongly), and the estimator's state normalisation (its std per
 block position: a std of metres says fallen blocks were in its labels, ptejax.policies.estimator.on_table).
+The reported resets are keys.episode("probe", --seed, i); a --fit trains on "estimator" resets, never those.
 
 With --fit STEPS instead of --estimator: first train a fresh estimator (`small` layout, backbone from the
 perception probe) on --train-resets other resets alone, clean labels by construction, for at most
@@ -25,10 +26,9 @@ import dataclasses
 import itertools
 import time
 
-import jax
 import numpy as np
 
-from ptejax.util import cli, cpu, io
+from ptejax.util import cli, cpu, io, keys
 from ptejax.sim import env, starts
 from ptejax.policies import act, estimator, probe
 
@@ -66,16 +66,19 @@ def parse():
 
 def fit(args, sys_) -> tuple:
     """(params, cfg, norm, training report) of a fresh estimator trained on resets alone."""
-    keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.train_resets)
     t0 = time.time()
-    images, state = probe.frames(sys_, keys, batch=args.frames_batch, arm_jitter=args.arm_jitter)
+    images, state = probe.frames(sys_, keys.episodes("estimator", args.seed, range(args.train_resets)),
+                                 batch=args.frames_batch, arm_jitter=args.arm_jitter)
+    resets = [keys.record("estimator", args.seed, args.train_resets)]
     if args.train_posed:
-        posed = jax.random.split(jax.random.PRNGKey(args.seed + 2), args.train_posed)
+        posed = keys.episodes("estimator_posed", args.seed, range(args.train_posed))
+        resets.append(keys.record("estimator_posed", args.seed, args.train_posed))
         p_img, p_state = probe.frames(sys_, posed, batch=args.frames_batch, arm_jitter=args.arm_jitter or 0.35)
         images, state = np.concatenate([images, p_img]), np.concatenate([state, p_state])
     print(f"{len(images)} training resets rendered in {time.time() - t0:.0f} s", flush=True)
     if args.init_from:
-        start, cfg, norm, _ = estimator.load(args.init_from)
+        start, cfg, norm, imeta = estimator.load(args.init_from)
+        resets += keys.recorded(imeta.get("report", {}))  # what the start was trained on counts too
     else:
         like = act.preset("small", image_hw=sys_.cfg.image_hw, state_dim=sys_.cfg.state_dim,
                           estimator_hidden=args.hidden, estimator_keypoints=args.keypoints)  # the probe's layout
@@ -85,10 +88,10 @@ def fit(args, sys_) -> tuple:
         norm = estimator.state_norm(state, sys_.cfg.n_blocks, args.position_std)
     ecfg = estimator.EstimatorConfig(steps=args.fit, batch=args.batch, lr=args.lr)
     deadline = None if args.max_seconds is None else time.time() + args.max_seconds
-    res = estimator.fit(jax.random.PRNGKey(args.seed), cfg, ecfg, images, state, norm, deadline=deadline,
+    res = estimator.fit(keys.stream("fit_estimator", args.seed), cfg, ecfg, images, state, norm, deadline=deadline,
                         start=start)
     return res["params"], cfg, norm, {"steps": res["steps"], "diverged_at": res["diverged_at"], "final_loss": float(res["loss"][-1]),
-                                       "seconds": round(time.time() - t0, 1)}
+                                       "seconds": round(time.time() - t0, 1), keys.FIELD: resets}
 
 
 def main():
@@ -114,8 +117,9 @@ def main():
     if args.fit is not None:
         params, cfg, norm, trained = fit(args, sys_)
         if args.save:
-            estimator.save(args.save, params, cfg, norm, {"trained_on_resets": trained, "config": vars(args)})
-    images, state = probe.frames(sys_, jax.random.split(jax.random.PRNGKey(args.seed), args.resets), batch=args.frames_batch)
+            estimator.save(args.save, params, cfg, norm, {"trained_on_resets": trained, "config": vars(args),
+                                                          keys.FIELD: trained[keys.FIELD]})
+    images, state = probe.frames(sys_, keys.episodes("probe", args.seed, range(args.resets)), batch=args.frames_batch)
     blocks = lambda s: s[:, :n * env.BLOCK_FEATURES].reshape(len(s), n, env.BLOCK_FEATURES)
     pred = blocks(estimator.predict(params, cfg, norm, images))
     p, t = pred[..., :3], blocks(state)[..., :3]

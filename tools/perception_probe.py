@@ -3,7 +3,7 @@
     python tools/perception_probe.py --settings 64x48:1 64x48:4 128x96:1 --out runs/probe
 
 Each setting is per-eye W x H and the supersampling (rays per pixel side, averaged). Every setting
-renders the same fresh single-block resets (keys from --seed; conditions in turn), trains the same
+renders the same fresh single-block resets (keys.episode("probe", --seed, i); conditions in turn), trains the same
 probe on --resets of them for --steps and reports its error on --held others (mm), beside the error
 of a probe that sees nothing (the training mean). Writes probe.json and probe.csv.
 
@@ -23,9 +23,7 @@ import argparse
 import time
 from pathlib import Path
 
-import jax
-
-from ptejax.util import cli, cpu, io
+from ptejax.util import cli, cpu, io, keys
 from ptejax.sim import env
 from ptejax.policies import act, probe
 
@@ -59,18 +57,18 @@ def main():
         p.error(f"--save takes one setting, got {len(settings)}: {args.settings}")
     if args.resets < args.batch or args.held < 1:
         p.error(f"--resets {args.resets} / --held {args.held}: need resets >= batch ({args.batch}) and held >= 1")
-    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.resets + args.held)
+    resets = keys.episodes("probe", args.seed, range(args.resets + args.held))  # never evaluation resets
     rows, curves = [], {}
     for text, (hw, s) in zip(args.settings, settings):
         t0 = time.time()
         world = env.make(env.EnvConfig(task="single", image_hw=hw, image_supersample=s))
-        images, state = probe.frames(world, keys)
+        images, state = probe.frames(world, resets)
         xy = state[:, :2]
         t_render = time.time() - t0
-        res = probe.fit(jax.random.PRNGKey(args.seed + 1), pcfg, images[:args.resets], xy[:args.resets],
+        res = probe.fit(keys.stream("fit_probe", args.seed), pcfg, images[:args.resets], xy[:args.resets],
                         images[args.resets:], xy[args.resets:], supersample=s)
         if args.save:
-            probe.save(args.save, res)
+            probe.save(args.save, {**res, keys.FIELD: [keys.record("probe", args.seed, args.resets)]})
         row = {"setting": text, "height": hw[0], "width": hw[1], "supersample": s, **{f"held_{k}": v for k, v in
                res["held_mm"].items()}, "prior_mm_mean": res["prior_mm_mean"], "final_loss": res["loss"][-1],
                "render_s": round(t_render, 1), "train_s": round(time.time() - t0 - t_render, 1)}

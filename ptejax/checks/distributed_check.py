@@ -63,7 +63,7 @@ def train_check(out_dir: Path) -> dict:
 
     import jax
 
-    from ptejax.util import distributed
+    from ptejax.util import distributed, keys
     from ptejax.nn import optim
     from ptejax.data import datasets
     from ptejax.policies import act
@@ -89,7 +89,7 @@ def train_check(out_dir: Path) -> dict:
                       max_seconds=3600)  # never reached, but asked at every log step (distributed.any_process)
     with open(run / "loss.csv") as f:
         loss = np.array([[float(r[k]) for k in ("loss", "grad_norm")] for r in csv.DictReader(f)])
-    init = train.init_state(jax.random.split(jax.random.PRNGKey(tcfg.seed))[0], cfg).params  # as fit starts
+    init = train.init_state(jax.random.split(keys.stream("train", tcfg.seed))[0], cfg).params  # as fit starts
     params = distributed.gather(state.params)
     moved = max(float(np.abs(a - b).max()) for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(init)))
     flat = {"/".join(str(getattr(k, "key", k)) for k in path): v

@@ -1,8 +1,9 @@
 """Scripted demonstrations collected in the batched env and written as a ptejax dataset.
 
-Episode i uses key fold_in(PRNGKey(seed), i) and condition i % 4 (basic, boxes swapped, lights off,
+Episode i uses key keys.episode("demo", seed, i) and condition i % 4 (basic, boxes swapped, lights off,
 both: equal shares), so a dataset is fixed by (task, episodes, seed, image size, horizon,
-demonstrator) and can be regenerated instead of carried. Each batch of episodes is one jitted rollout;
+demonstrator) and can be regenerated instead of carried; the manifest records it (keys.record under
+config["resets"]). Each batch of episodes is one jitted rollout;
 only successful demonstrations are kept, cut at the end of the demonstrator's plan (it returns
 home after the release). Images are rendered at the training resolution and stored as uint8.
 """
@@ -11,10 +12,10 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ptejax.util import keys
 from ptejax.sim import env, expert
 from ptejax.data import datasets
 from ptejax.closedloop import rollout
@@ -25,8 +26,8 @@ IMAGE_HW = (48, 64)  # per-eye (H, W) of the stored images by default
 def collect_batch(world, ecfg, seed: int, start: int, batch: int):
     """Episodes start .. start+batch-1: (episodes dict of (B, T, ...), lengths, seeds, success)."""
     ids = np.arange(start, start + batch)
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.asarray(ids))
-    final, recs = rollout.expert_episodes(world, keys, jnp.asarray(ids % 4), world.cfg.max_steps, ecfg)
+    final, recs = rollout.expert_episodes(world, keys.episodes("demo", seed, ids), jnp.asarray(ids % 4),
+                                          world.cfg.max_steps, ecfg)
     obs = recs["obs"]
     episodes = {"pose": obs["pose"], "state": obs["state"], "action": recs["action"]}
     if "images" in obs:
@@ -61,7 +62,8 @@ def collect(out, task: str, episodes: int, seed: int = 0, batch: int = 256, imag
                                       "expert": repr(ecfg), "ctrl_hz": cfg.ctrl_hz, "chunk_hint": 25,
                                       "state_dim": cfg.state_dim, "image_hw": cfg.image_hw,
                                       "image_supersample": cfg.image_supersample, "block_order": cfg.block_order,
-                                      "conditions": list(env.CONDITIONS)})
+                                      "conditions": list(env.CONDITIONS),
+                                      keys.FIELD: [keys.record("demo", seed, episodes)]})
     kept = dropped = 0
     for start in tqdm(range(0, episodes, batch), desc="collect", unit="batch", disable=not progress):
         n = min(batch, episodes - start)

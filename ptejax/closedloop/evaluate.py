@@ -1,16 +1,18 @@
 """Closed-loop evaluation of a policy's parameters: success over the four conditions, one jitted rollout.
 
 Used during training to pick checkpoints by what matters (success), not by the L1 loss. Every call
-with the same seed runs the same episodes (keys fold_in(PRNGKey(seed), i), condition i % 4), so
-successive evaluations of a run are paired comparisons.
+with the same seed runs the same episodes (keys.episode("select", seed, i), condition i % 4), so
+successive evaluations of a run are paired comparisons; selection episodes are never evaluation ones.
+`check_policy` refuses, before any simulation, a policy trained on the evaluation resets of a seed.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ptejax.util import io
+from ptejax.util import checkpoint, io, keys
 from ptejax.sim import env
 from ptejax.pte import executor
+from ptejax.policies import saved
 from ptejax.closedloop import rollout, sweep
 
 
@@ -24,7 +26,7 @@ def closed_loop(world, spec, params, norm, episodes: int, seed: int, steps: int,
         raise ValueError(f"episodes={episodes}: expected a positive multiple of 4 (the four conditions in equal shares)")
     ids = np.arange(episodes)
     conds = sweep.conditions(ids, "all")
-    out = rollout.policy_episodes(world, spec, params, norm, sweep.episode_keys(seed, ids), conds,
+    out = rollout.policy_episodes(world, spec, params, norm, keys.episodes("select", seed, ids), conds,
                                   executor.lanes(np.full(episodes, f), m), steps)
     ok = np.asarray(out["success"]).astype(bool)
     times = np.asarray(out["success_time"])[ok]
@@ -53,3 +55,19 @@ def make_eval_fn(task: str, act_cfg, episodes: int, seed: int = 0, max_seconds: 
         return closed_loop(world, spec, params, norm, episodes, seed, world.cfg.max_steps)
 
     return eval_fn
+
+
+def training_resets(meta: dict) -> list[dict]:
+    """The key records (keys.record) of what a saved policy was trained on: its dataset's and, for a composed
+    camera policy, its estimator's; an UNKNOWN record for each part saved before key namespaces."""
+    out = keys.recorded(meta.get("data", {}).get("config"))
+    if "composed" in meta:
+        out += keys.recorded(meta["composed"].get("estimator_report", {}))
+    return out
+
+
+def check_policy(path, seed: int, warn=None) -> None:
+    """Refuse (ValueError) to evaluate the policy at `path` on `seed` if it was trained on that seed's
+    evaluation resets; one warning line if it does not record what it was trained on (no simulation)."""
+    file = saved.resolve(path)
+    keys.check_disjoint(training_resets(checkpoint.read(file)[1]), seed, where=str(path), warn=warn)

@@ -1,7 +1,7 @@
 """The f-sweep's bookkeeping: the lane layout of (variant, f, episode), episode keys, padding, tables.
 
 A sweep is ONE call of rollout.policy_episodes over a flat batch of lanes. Episode e has key
-fold_in(PRNGKey(seed), e) and (for condition "all") condition e % 4 in every variant and f, so
+keys.episode("eval", seed, e) (ptejax/util/keys.py) and (for condition "all") condition e % 4 in every variant and f, so
 the settings are compared on the same episodes (paired). `table` turns the per-episode results
 into the paper's Table 1 rows: the time of SUCCESSFUL episodes, success and `placed` with 95 %
 Wilson intervals, the speed-up over the first f, and the failure kinds by name.
@@ -9,10 +9,9 @@ Wilson intervals, the speed-up over the first f, and the failure kinds by name.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ptejax.util import distributed, io
+from ptejax.util import distributed, io, keys
 from ptejax.sim import env
 from ptejax.pte import executor
 
@@ -20,8 +19,8 @@ VARIANTS = ("pte", "grip_now")  # grip_now (extension): the grippers follow the 
 
 
 def episode_keys(seed: int, episodes) -> jax.Array:
-    """(E, 2) keys: episode e gets fold_in(PRNGKey(seed), e), in every sweep, video and table."""
-    return jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.asarray(episodes))
+    """(E, 2) keys: episode e gets keys.episode("eval", seed, e), in every sweep, video and table."""
+    return keys.episodes("eval", seed, episodes)
 
 
 def conditions(episodes: np.ndarray, condition: str) -> np.ndarray:

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax.util import checkpoint
+from ptejax.util import checkpoint, keys
 from ptejax.sim import env
 from ptejax.nn import optim
 from ptejax.policies import act
@@ -133,10 +133,12 @@ LAYOUT = ("backbone", "cnn_channels", "gn_groups", "resnet_width", "image_hw", "
 
 
 def save(path, res: dict):
-    """Write a fitted probe (fit's result) as a checkpoint: its params, layout and held-out error."""
+    """Write a fitted probe (fit's result) as a checkpoint: its params, layout, held-out error and, if res
+    holds them, the key records of its training resets (keys.FIELD)."""
     layout = {k: v for k, v in res["cfg"].to_dict().items() if k in LAYOUT}
     checkpoint.save(path, {"params": res["params"]}, {"kind": "perception_probe", "layout": layout,
-                                                       "held_mm": res["held_mm"], "xy_norm": res["xy_norm"]})
+                                                       "held_mm": res["held_mm"], "xy_norm": res["xy_norm"],
+                                                       keys.FIELD: res.get(keys.FIELD)})
 
 
 def backbone_params(path, cfg: act.ACTConfig) -> dict:

@@ -37,7 +37,7 @@ def run_policy(loaded, fs: list[int], episodes: int, m: float, seed: int, batch:
                mcfg: metrics.MetricsConfig, seconds: float | None = None,
                block_order: str = "visual", hold: float = 0.0, track=None) -> tuple[dict, float, env.World]:
     """Every (f, episode) lane of a loaded policy (params, act_cfg, norm) on four blocks: per-lane arrays,
-    wall seconds and the env. Episode e has condition e % 4 and key fold_in(seed, e) for every f; hold, track: rollout.PolicySpec's."""
+    wall seconds and the env. Episode e has condition e % 4 and key sweep.episode_keys(seed, [e]) for every f; hold, track: rollout.PolicySpec's."""
     params, act_cfg, norm = loaded
     sys_ = env.make(env.EnvConfig(task="four", **act_cfg.env_images, max_seconds=seconds, block_order=block_order))
     spec = rollout.PolicySpec(act_cfg=act_cfg, hold=hold, track=track)

@@ -14,7 +14,7 @@ A *setting* is one method with its parameters, written `METHOD:key=value,...`:
                              off by a per-episode N(0, S^2) error per axis (metres; rollout.perception_bias)
 
 Every setting of one (policy, env) is a block of lanes of ONE rollout.policy_episodes call; episode e
-has key fold_in(PRNGKey(seed), e) (as in sweep_f) in every setting, policy and env, so all rows are
+has key sweep.episode_keys(seed, [e]) (as in sweep_f) in every setting, policy and env, so all rows are
 paired. `table` gives per-setting rows: time of successful episodes, speed-up against a reference
 row (PTE f = 0), success with 95 % Wilson intervals, mean f, failure kinds.
 """

@@ -32,7 +32,7 @@ from jax import lax
 from ptejax.sim import env, expert, render
 from ptejax.pte import executor
 from ptejax.policies import saved
-from ptejax.closedloop import rollout
+from ptejax.closedloop import rollout, sweep
 
 STATUS_KEYS = ("t", "sorted", "wrong", "dropped", "success", "done", "failure", "success_time",
                "placed", "placed_time")
@@ -312,7 +312,7 @@ def policy_video_of(world: env.World, params, act_cfg, norm, condition, f: int, 
       params, act_cfg, norm: as saved.load returns them.
       condition: a name from env.CONDITIONS, an index, or 'all' (as in sweep_f).
       f, m: the ensembler's proleptic variable (0 <= f < act_cfg.chunk) and weight slope.
-      seed, episode: the episode key is fold_in(PRNGKey(seed), episode), as in sweep_f.
+      seed, episode: the episode key is sweep.episode_keys(seed, [episode])[0] (evaluation's), as in sweep_f.
       max_steps: cut after this many control steps (default: the env's time limit plus the tail).
       lane, label: any one executor.Lane (adaptive PTE, chunked execution) in place of PTE (f, m),
         and the status bar's name for it.
@@ -322,7 +322,7 @@ def policy_video_of(world: env.World, params, act_cfg, norm, condition, f: int, 
     executor.check(lane, act_cfg.chunk)
     rollout.check_env(world.cfg, act_cfg)
     cond = condition_index(condition, episode)
-    key = jax.random.fold_in(jax.random.PRNGKey(seed), episode)
+    key = sweep.episode_keys(seed, [episode])[0]
     spec = rollout.PolicySpec(act_cfg=act_cfg) if spec is None else spec
     carry = _init(world, spec, key, jnp.int32(cond))
     aux = (params, norm, lane)

@@ -7,19 +7,18 @@ out (any policy: a composed camera policy, the state policy on the true state), 
 what the cameras saw, the simulator's true state and the action taken, and writes those episodes in
 the demonstration dataset format, so `train_estimator.py --data` learns from them as DAgger would.
 
-Episode i uses key fold_in(PRNGKey(seed), i) and condition i % 4, as collect.py does. Each episode is
-cut `tail` steps after its first success (the frames after it teach nothing a policy acts on). The
-actions are the policy's, not a demonstrator's: these are not demonstrations to imitate.
+Episode i uses key keys.episode("onpolicy", seed, i) and condition i % 4 (the manifest records it).
+Each episode is cut `tail` steps after its first success (the frames after it teach nothing a policy
+acts on). The actions are the policy's, not a demonstrator's: these are not demonstrations to imitate.
 """
 from __future__ import annotations
 
 import dataclasses
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
+from ptejax.util import keys
 from ptejax.sim import env
 from ptejax.data import datasets
 from ptejax.pte import executor
@@ -81,12 +80,12 @@ def collect(out, policy_path, episodes: int, seed: int, batch: int = 128, image_
     writer = datasets.DatasetWriter(out, {"collector": settings, "env": repr(ecfg), "ctrl_hz": ecfg.ctrl_hz,
                                       "state_dim": ecfg.state_dim, "image_hw": ecfg.image_hw,
                                       "image_supersample": ecfg.image_supersample, "block_order": ecfg.block_order,
-                                      "conditions": list(env.CONDITIONS)})
+                                      "conditions": list(env.CONDITIONS),
+                                      keys.FIELD: [keys.record("onpolicy", seed, episodes)]})
     t0, succeeded = time.time(), 0
     for start in tqdm(range(0, episodes, batch), desc="on-policy", unit="batch", disable=not progress):
         ids = np.arange(start, min(start + batch, episodes))
-        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.asarray(ids))
-        out_ = rollout.policy_episodes(world, spec, params, norm, keys, ids % 4,
+        out_ = rollout.policy_episodes(world, spec, params, norm, keys.episodes("onpolicy", seed, ids), ids % 4,
                                        executor.lanes(np.full(len(ids), f), 0.05), ecfg.max_steps, hook=Frames())
         eps, lengths = cut(out_["trace"], tail, every)
         writer.add({k: eps[k] for k in ("pose", "state", "action", "images")}, lengths, ids)

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ptejax.util import checkpoint, distributed, io, runlog
+from ptejax.util import checkpoint, distributed, io, keys, runlog
 from ptejax.nn import augment, optim
 from ptejax.data import datasets
 from ptejax.policies import act, saved, probe
@@ -296,7 +296,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
         raise ValueError(f"stop_at={stop_at}: expected a positive multiple of steps_per_call={n}")
     if cfg.use_images and 2 * tcfg.aug_shift >= min(cfg.image_hw):
         raise ValueError(f"aug_shift={tcfg.aug_shift}: must be below half the image size {cfg.image_hw}")
-    k_init, k_train = jax.random.split(jax.random.PRNGKey(tcfg.seed))
+    k_init, k_train = jax.random.split(keys.stream("train", tcfg.seed))  # the run's own namespace (util/keys.py)
     warm, ds = start_params(k_init, cfg, ds, init_from, init_backbone, log)
     state = start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log, warm, overwrite)
     state = distributed.put_lanes(state, replicated(mesh))
