@@ -14,6 +14,7 @@ four_block.png and one video per f of --video-f. On a CPU, without --full, it ru
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -21,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax.util import cli
+from ptejax.util import cli, cpu
 from ptejax.sim import env, expert, metrics, starts
 from ptejax.policies import saved, track
 from ptejax.closedloop import rollout_metrics, sweep
@@ -73,6 +74,8 @@ def parse():
     p.add_argument("--video-f", type=int, nargs="*", default=None,
                    help="one video per f (default: the first two f; no values: no videos)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
+    p.add_argument("--allow-bad-actions", action="store_true",
+                   help="exit 0 even if a lane's policy emitted non-finite actions (by default: exit status 3)")
     p.add_argument("--out", default="runs/four_block")
     args = p.parse_args()
     if (args.track_radius is not None or args.track_reread is not None) and not args.track:
@@ -101,6 +104,7 @@ def sizes(args) -> tuple[list[int], int, int]:
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     args = parse()
     if args.tables_from is not None:
         fb.retable(args.tables_from, Path(args.out))
@@ -128,9 +132,13 @@ def main():
     config = {**vars(args), "f_all": fs, "episodes_run": episodes, "expert_episodes_run": n_exp,
               "device": jax.devices()[0].device_kind, "n_devices": len(jax.devices()), "batch": batch,
               "wall_s": wall, "expert_wall_s": demo_wall, "max_steps": sys_.cfg.max_steps,
-              "ctrl_hz": sys_.cfg.ctrl_hz, "metrics": mcfg}
+              "ctrl_hz": sys_.cfg.ctrl_hz, "metrics": mcfg, "bad_action_lanes": sweep.bad_action_lanes(out)}
     outdir = Path(args.out)
     fb.write(outdir, config, rows, demo, out, demo_out, sys_.cfg.ctrl_dt)
+    if (bad := sweep.bad_action_error(rows)):  # a policy that emits NaN/inf failed the run, whatever the rows say
+        print(f"four_block.py: {'warning' if args.allow_bad_actions else 'error'}: {bad}", file=sys.stderr)
+        if not args.allow_bad_actions:
+            sys.exit(3)
     for f in (fs[:2] if args.video_f is None else args.video_f):
         from ptejax.studies import video
         video.policy_video(args.policy, "four", "all", f, args.m, args.seed, outdir / f"episode_f{f:02d}.mp4",

@@ -12,13 +12,14 @@ On a CPU, without --full, it runs a small version and says how long the default 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from ptejax.util import cli, distributed, io
+from ptejax.util import cli, cpu, distributed, io
 from ptejax.sim import env
 from ptejax.policies import saved
 from ptejax.closedloop import evaluate, rollout, sweep
@@ -50,8 +51,9 @@ def print_table(rows: list[dict]) -> None:
         ps = f"{paper[0]:.3f} s, {paper[1]} %" if paper else "-"
         t = f"{sweep.fmt(r['time_mean_s'], '7.3f', '      -')} ± {sweep.fmt(r['time_std_s'], '5.3f', '    -')}"
         placed = f" placed {100 * r['placed']:5.1f} %" if r.get("placed") is not None else ""
+        bad = f" | NON-FINITE ACTIONS in {r['bad_action']} of {r['episodes']} lanes" if r.get("bad_action") else ""
         print(f"{r['f']:>3} | {t}   | {100 * r['success']:5.1f} % [{100 * r['success_lo']:4.1f}, "
-              f"{100 * r['success_hi']:5.1f}]{placed} | {sweep.fmt(r['speedup'], '7.2f', '      -')}x | {ps}")
+              f"{100 * r['success_hi']:5.1f}]{placed} | {sweep.fmt(r['speedup'], '7.2f', '      -')}x | {ps}{bad}")
     print("times are over successful episodes only")
 
 
@@ -83,6 +85,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def main():
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", default=str(DEFAULT_POLICY), help="checkpoint folder (default: the shipped camera policy; assets/policy: state-only)")
     p.add_argument("--f", type=int, nargs="+", default=[0, 5, 10, 15, 20])
@@ -97,6 +100,8 @@ def main():
                         "the poses look f steps ahead); all variants run in the same program")
     p.add_argument("--grip-now", action="store_true", help="shorthand for --variants grip_now")
     p.add_argument("--full", action="store_true", help="on a CPU, run the full default anyway")
+    p.add_argument("--allow-bad-actions", action="store_true",
+                   help="exit 0 even if a lane's policy emitted non-finite actions (by default: exit status 3)")
     p.add_argument("--out", default="runs/sweep_f")
     args = p.parse_args()
     distributed.initialize()  # several hosts (docs/multihost.md): all run the sweep's lanes, process 0 writes
@@ -137,12 +142,16 @@ def main():
     outdir = Path(args.out)
     config = {**vars(args), "episodes_run": episodes, "device": jax.devices()[0].device_kind,
               "n_devices": len(jax.devices()), "n_processes": jax.process_count(), "wall_s": wall,
-              "closed_loop_steps": steps,
+              "closed_loop_steps": steps, "bad_action_lanes": sweep.bad_action_lanes(out),
               "max_steps": world.cfg.max_steps, "ctrl_hz": world.cfg.ctrl_hz}
     io.write_json(outdir / "results.json", {"config": config, "table": rows, "paper": PAPER})
     io.write_csv(outdir / "table.csv", rows)
     io.write_csv(outdir / "episodes.csv", sweep.episode_rows(out))
     plot(rows, outdir / "sweep.png")
+    if (bad := sweep.bad_action_error(rows)):  # a policy that emits NaN/inf failed the run, whatever the rows say
+        print(f"sweep_f.py: {'warning' if args.allow_bad_actions else 'error'}: {bad}", file=sys.stderr)
+        if not args.allow_bad_actions:
+            sys.exit(3)
     if args.videos:
         from ptejax.studies import video
         for f in args.f:

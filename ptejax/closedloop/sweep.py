@@ -88,12 +88,29 @@ def table(out: dict, fs, variant: str = "pte") -> list[dict]:
             plo, phi = io.wilson(int(pl.sum()), n)
             row |= {"placed": float(pl.mean()) if n else None, "placed_lo": plo, "placed_hi": phi}
         row |= {f"fail_{k}": int((out["failure"][sel] == i).sum()) for i, k in enumerate(env.FAILURES) if i}
-        row |= {"bad_action": int(out["bad_action"][sel].sum()), "ensemble_not_ok": int((~out["ensemble_ok"][sel]).sum())}
+        row |= {"bad_action": bad_action_lanes(out, sel), "ensemble_not_ok": int((~out["ensemble_ok"][sel]).sum())}
         rows.append(row)
     base = rows[0]["time_mean_s"]
     for r in rows:
         r["speedup"] = base / r["time_mean_s"] if base and r["time_mean_s"] else None
     return rows
+
+
+def bad_action_lanes(out: dict, sel=None) -> int:
+    """Lanes (of the selection) whose policy emitted a non-finite action (env.State.bad_action): a failed run, not a result."""
+    bad = np.asarray(out["bad_action"], bool)
+    return int((bad if sel is None else bad[sel]).sum())
+
+
+def bad_action_error(rows: list[dict]) -> str | None:
+    """One line saying how many lanes emitted non-finite actions, at which f; None if no row's did."""
+    bad = [r for r in rows if r.get("bad_action")]
+    if not bad:
+        return None
+    where = ", ".join(f"{r['variant'] + ' ' if 'variant' in r else ''}f={r['f']}: {r['bad_action']} of {r['episodes']}"
+                      for r in bad)
+    return (f"{sum(r['bad_action'] for r in bad)} lane(s) emitted non-finite actions ({where}): the policy failed "
+            "there, so these rows are no result (--allow-bad-actions to carry on)")
 
 
 def episode_rows(out: dict) -> list[dict]:

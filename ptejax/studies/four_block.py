@@ -63,7 +63,8 @@ def summarise(out: dict, sel: np.ndarray) -> dict:
             **{k: counts[k] / max(n, 1) for k in FAILS}, **{f"n_{k}": counts[k] for k in metrics.CLASSES},
             "stalled": int(out["stalled"][sel].sum()), "conflict": int(out["conflict"][sel].sum()),
             "grasp_drop": int(out["grasp_drop"][sel].sum()), "off_table": int(out["off_table"][sel].sum()),
-            **progress(out, sel), **placed(out, sel)}
+            **progress(out, sel), **placed(out, sel),
+            **({"bad_action": sweep.bad_action_lanes(out, sel)} if "bad_action" in out else {})}
 
 
 def placed(out: dict, sel: np.ndarray) -> dict:
@@ -100,7 +101,9 @@ def print_table(rows: list[dict], demo: dict | None) -> None:
                                  f"{100 * r['success_hi']:5.1f}] | {r['time_mean_s']:5.1f} ± {r['time_std_s']:4.1f} | "
                                  + " | ".join(f"{100 * r[k]:12.1f} %" for k in FAILS)
                                  + f" | {r.get('sorted_mean', float('nan')):14.2f}"
-                                 + f" | {100 * r.get('placed', float('nan')):5.1f} %")
+                                 + f" | {100 * r.get('placed', float('nan')):5.1f} %"
+                                 + (f" | NON-FINITE ACTIONS in {r['bad_action']} of {r['episodes']} lanes"
+                                    if r.get("bad_action") else ""))
     for r in rows:
         line(f"f={r['f']}", r)
     if demo:
@@ -149,7 +152,7 @@ def episode_rows(out: dict, dt: float) -> list[dict]:
             "off_table", "colour_error", "ejected", "blowup", "stall_s", "conflict_s", "drop_s", "wrong_s",
             "eject_s", "blowup_s",
             "last_progress_s",
-            "n_lifted", "n_sorted", "n_wrong", "placed", "placed_time")
+            "n_lifted", "n_sorted", "n_wrong", "placed", "placed_time", "bad_action")
     rows = []
     for i in range(len(out["class"])):
         row = {k: out[k][i].item() for k in keys if k in out}
