@@ -76,14 +76,14 @@ def row_text(r: dict) -> str:
 def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--batches", type=int, nargs="+", default=[1024, 4096, 64, 1])
+    p.add_argument("--batches", type=cli.int_at_least(1), nargs="+", default=[1024, 4096, 64, 1])
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
-    p.add_argument("--steps", type=int, default=None, help="control steps (default: a whole episode)")
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--breakdown", type=int, default=0, metavar="B",
+    p.add_argument("--steps", type=cli.int_at_least(1), default=None, help="control steps (default: a whole episode)")
+    p.add_argument("--repeats", type=cli.int_at_least(1), default=3)
+    p.add_argument("--breakdown", type=cli.int_at_least(0), default=0, metavar="B",
                    help="instead: bare physics vs the whole env.step at batch B (where the time goes)")
     cli.add_physics_arguments(p)
-    p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (the same physics)")
+    p.add_argument("--unroll", type=cli.int_at_least(1), default=1, help="substep scan unroll (the same physics)")
     p.add_argument("--out", default="runs/bench_env.json")
     args = p.parse_args()
     world = env.make(env.EnvConfig(task=args.task, substep_unroll=args.unroll, **cli.physics_kwargs(args)))

@@ -102,15 +102,15 @@ def print_rows(rows):
 def parse_args():
     """Command-line options."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--batches", type=int, nargs="+", default=[64, 1024, 4096])
+    p.add_argument("--batches", type=cli.int_at_least(1), nargs="+", default=[64, 1024, 4096])
     p.add_argument("--res", default="64x48", help="per-eye width x height")
     p.add_argument("--task", default="four", choices=sorted(env.TASKS))
     p.add_argument("--layouts", nargs="+", default=["major", "last"], choices=["major", "last"],
                    help="intersection-grid layouts: (geom, eye, row, col) or (eye, row, col, geom)")
     p.add_argument("--depth", action="store_true", help="also return depth")
-    p.add_argument("--warmup", type=int, default=2)
-    p.add_argument("--repeats", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warmup", type=cli.int_at_least(0), default=2)
+    p.add_argument("--repeats", type=cli.int_at_least(1), default=10)
+    p.add_argument("--seed", type=cli.seed(), default=0)
     p.add_argument("--out", default="runs/bench_render.json")
     return p.parse_args()
 

@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from ptejax.util import cpu, hlo_bytes, io, profiling
+from ptejax.util import cli, cpu, hlo_bytes, io, profiling
 from ptejax.nn import backbone, optim
 from ptejax.data import datasets
 from ptejax.policies import act
@@ -41,36 +41,36 @@ def parse(argv=None):
     """Command-line arguments."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="base", choices=sorted(act.PRESETS))
-    p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--steps", type=int, default=40, help="timed steps (after warmup); a multiple of --steps-per-call")
-    p.add_argument("--warmup", type=int, default=2, help="untimed calls first")
+    p.add_argument("--batch", type=cli.int_at_least(1), default=256)
+    p.add_argument("--steps", type=cli.int_at_least(1), default=40, help="timed steps (after warmup); a multiple of --steps-per-call")
+    p.add_argument("--warmup", type=cli.int_at_least(1), default=2, help="untimed calls first")
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--step", choices=act.STEPS, default="fused")
-    p.add_argument("--steps-per-call", type=int, default=1, help="optimiser steps per jitted call (lax.scan)")
+    p.add_argument("--steps-per-call", type=cli.int_at_least(1), default=1, help="optimiser steps per jitted call (lax.scan)")
     p.add_argument("--conv-impl", choices=act.CONV_IMPLS, default=None, help="override the step's")
     p.add_argument("--act-dtype", choices=act.DTYPES, default=None, help="override the step's")
     p.add_argument("--fuse-qkv", type=int, choices=(0, 1), default=None, help="override the step's")
     p.add_argument("--scan-layers", type=int, choices=(0, 1), default=None, help="override the step's")
-    p.add_argument("--dropout", type=float, default=None, help="override the preset's")
+    p.add_argument("--dropout", type=cli.between(0, 1, hi_open=True), default=None, help="override the preset's")
     p.add_argument("--attn-impl", choices=act.ATTN_IMPLS, default=None, help="override the step's attention")
     p.add_argument("--flat-adamw", action="store_true", help="AdamW as one update over the concatenated leaves")
     p.add_argument("--state-only", action="store_true")
     p.add_argument("--backbone", choices=sorted(backbone.BACKBONES), default=None)
-    p.add_argument("--episodes", type=int, default=64, help="synthetic episodes on device")
-    p.add_argument("--t-max", type=int, default=120)
-    p.add_argument("--state-dim", type=int, default=8)
+    p.add_argument("--episodes", type=cli.int_at_least(1), default=64, help="synthetic episodes on device")
+    p.add_argument("--t-max", type=cli.int_at_least(1), default=120)
+    p.add_argument("--state-dim", type=cli.int_at_least(1), default=8)
     p.add_argument("--compile-only", action="store_true", help="lower and compile (warming the cache), then exit")
     p.add_argument("--breakdown", action="store_true", help="also time sampling, the loss and its gradient apart")
     p.add_argument("--trace", default=None, help="profile 2 calls into this folder; keep the top device ops")
     p.add_argument("--profile-window", action="store_true",
                    help="after the timing, one call between cuProfilerStart/Stop (run under `ncu --profile-from-start off`)")
     p.add_argument("--peak", action="store_true", help="measure the bf16 matmul peak and exit")
-    p.add_argument("--peak-n", type=int, default=8192)
+    p.add_argument("--peak-n", type=cli.int_at_least(1), default=8192)
     p.add_argument("--peak-json", default=None, help="a --peak result: MFU against that measured peak")
     p.add_argument("--table", default=None, help="summarise the JSON rows of this folder and exit")
     p.add_argument("--name", default=None, help="the row's name in the table")
     p.add_argument("--out", default=None, help="write the results as JSON here")
-    p.add_argument("--devices", type=int, default=None, help="data-parallel over the first N devices (default: all)")
+    p.add_argument("--devices", type=cli.int_at_least(1), default=None, help="data-parallel over the first N devices (default: all)")
     p.add_argument("--per-device", action="store_true", help="--batch is per device (total = batch x devices)")
     args = p.parse_args(argv)
     if args.devices is not None and not 1 <= args.devices <= len(jax.devices()):

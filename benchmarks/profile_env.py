@@ -54,16 +54,16 @@ def newton_as_scan(iterations: int):
 def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--batch", type=int, default=4096)
-    p.add_argument("--steps", type=int, default=50, help="control steps from reset (the trace grows with it)")
+    p.add_argument("--batch", type=cli.int_at_least(1), default=4096)
+    p.add_argument("--steps", type=cli.int_at_least(1), default=50, help="control steps from reset (the trace grows with it)")
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
     p.add_argument("--max-geom-pairs", type=cli.count_arg, default="auto",
                    help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (envconfig.BROADPHASE_PAIRS)")
     p.add_argument("--max-contact-points", type=cli.count_arg, default="auto",
                    help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (envconfig.CONTACT_POINTS)")
-    p.add_argument("--unroll", type=int, default=1, help="substep scan unroll (EnvConfig.substep_unroll)")
-    p.add_argument("--iterations", type=int, default=None, help="Newton iterations (default: the scene's 5)")
-    p.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations (default: the scene's 3)")
+    p.add_argument("--unroll", type=cli.int_at_least(1), default=1, help="substep scan unroll (EnvConfig.substep_unroll)")
+    p.add_argument("--iterations", type=cli.int_at_least(1), default=None, help="Newton iterations (default: the scene's 5)")
+    p.add_argument("--ls-iterations", type=cli.int_at_least(1), default=None, help="line-search iterations (default: the scene's 3)")
     p.add_argument("--newton-scan", action="store_true", help="MJX's Newton loop as a fixed-length scan")
     p.add_argument("--no-trace", action="store_true", help="only time it (a long trace takes a while to parse)")
     p.add_argument("--out", default="runs/profile_env")

@@ -35,16 +35,16 @@ def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
-    p.add_argument("--episodes", type=int, default=1000)
-    p.add_argument("--batch", type=int, default=256, help="episodes per jitted rollout (and per shard)")
+    p.add_argument("--episodes", type=cli.int_at_least(1), default=1000)
+    p.add_argument("--batch", type=cli.int_at_least(1), default=256, help="episodes per jitted rollout (and per shard)")
     p.add_argument("--image-size", default="64x48", help="per-eye W x H of the stored images")
     p.add_argument("--state-only", action="store_true", help="store no images")
-    p.add_argument("--supersample", type=int, default=1,
+    p.add_argument("--supersample", type=cli.int_at_least(1), default=1,
                    help="rays per pixel side, averaged (area sampling: sub-pixel edges show as blends)")
-    p.add_argument("--seconds", type=float, default=None,
+    p.add_argument("--seconds", type=cli.positive(), default=None,
                    help="episode horizon (default: the env's, 15 s single / 75 s four); the demonstrator's "
                         "episodes that do not finish inside it are dropped, and a shorter one renders less")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=cli.seed(), default=0)
     p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS,
                    help="how the four blocks are numbered, i.e. sorted (random: the order before 2026-12-22)")
     p.add_argument("--out", required=True)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from ptejax.util import cpu
+from ptejax.util import cli, cpu
 from ptejax.training import onpolicy
 
 
@@ -20,15 +20,15 @@ def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", required=True, help="a policy folder or checkpoint")
-    p.add_argument("--episodes", type=int, default=256)
-    p.add_argument("--batch", type=int, default=128, help="episodes per jitted rollout (and per shard)")
+    p.add_argument("--episodes", type=cli.int_at_least(1), default=256)
+    p.add_argument("--batch", type=cli.int_at_least(1), default=128, help="episodes per jitted rollout (and per shard)")
     p.add_argument("--image-size", default=None, help="per-eye W x H for a policy that reads no images (e.g. 64x48)")
-    p.add_argument("--supersample", type=int, default=1)
-    p.add_argument("--f", type=int, default=0, help="the proleptic variable of the episodes")
-    p.add_argument("--tail", type=int, default=10, help="steps kept after the first success")
-    p.add_argument("--every", type=int, default=1, help="keep every EVERY-th step (long four-block episodes)")
-    p.add_argument("--seconds", type=float, default=None, help="episode horizon (default: the env's)")
-    p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--supersample", type=cli.int_at_least(1), default=1)
+    p.add_argument("--f", type=cli.int_at_least(0), default=0, help="the proleptic variable of the episodes")
+    p.add_argument("--tail", type=cli.int_at_least(0), default=10, help="steps kept after the first success")
+    p.add_argument("--every", type=cli.int_at_least(1), default=1, help="keep every EVERY-th step (long four-block episodes)")
+    p.add_argument("--seconds", type=cli.positive(), default=None, help="episode horizon (default: the env's)")
+    p.add_argument("--seed", type=cli.seed(), default=100)
     p.add_argument("--out", required=True)
     args = p.parse_args()
     hw = None if args.image_size is None else tuple(int(v) for v in args.image_size.lower().split("x"))[::-1]

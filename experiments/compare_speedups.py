@@ -23,9 +23,9 @@ from pathlib import Path
 
 import jax
 
-from ptejax.util import cpu, io
+from ptejax.util import cli, cpu, io
 from ptejax.sim import control, env
-from ptejax.policies import saved
+from ptejax.policies import fit, saved
 from ptejax.studies import speedups
 
 DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy"
@@ -173,11 +173,11 @@ def main():
     p.add_argument("--control-methods", nargs="+", default=CONTROL_METHODS, help="settings run with --control")
     p.add_argument("--policies", nargs="*", default=[], help="more policies (e.g. retrained on downsampled demos)")
     p.add_argument("--policy-methods", nargs="+", default=["pte:f=0"], help="settings run with each of --policies")
-    p.add_argument("--episodes", type=int, default=100, help="episodes per setting")
+    p.add_argument("--episodes", type=cli.int_at_least(1), default=100, help="episodes per setting")
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
     p.add_argument("--condition", default="basic", choices=list(env.CONDITIONS) + ["all"])
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--seconds", type=float, default=None, help="episode horizon (default: the env's, 15 s single)")
+    p.add_argument("--seed", type=cli.seed(), default=0)
+    p.add_argument("--seconds", type=cli.positive(), default=None, help="episode horizon (default: the env's, 15 s single)")
     p.add_argument("--videos", action="store_true", help="a video of the fastest successful setting of each method")
     p.add_argument("--out", default="runs/compare_speedups")
     p.add_argument("--merge", nargs="+", default=None, metavar="RUN",
@@ -192,6 +192,7 @@ def main():
         if not Path(path).exists():
             p.error(f"policy {path}: no such file or folder")
         try:
+            fit.check_saved(path, args.task)
             policies[path] = saved.load(path)
         except ValueError as e:
             p.error(f"policy {path}: {e}")

@@ -21,14 +21,15 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax.util import cpu, io
+from ptejax.util import cli, cpu, io
 from ptejax.data import datasets, downsample
-from ptejax.policies import saved
+from ptejax.policies import fit, saved
 from ptejax.studies import entropy
 
 
 def entropy_masks(ds, proxy: str, samples: int, quantile: float, pad: int, seed: int):
     """Per-episode precise masks, and the per-frame spreads (rows for a CSV)."""
+    fit.check_data(fit.saved_config(proxy), ds.manifest, proxy, "--data")
     params, cfg, norm = saved.load(proxy)
     t_max = int(ds.lengths.max())
     key = jax.random.PRNGKey(seed)
@@ -50,16 +51,16 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="the normal-speed dataset")
     p.add_argument("--out", required=True)
-    p.add_argument("--rate", type=int, default=None, help="uniform: keep every r-th frame")
+    p.add_argument("--rate", type=cli.int_at_least(1), default=None, help="uniform: keep every r-th frame")
     p.add_argument("--entropy", action="store_true", help="entropy-guided rates (needs --proxy)")
     p.add_argument("--proxy", default=None, help="proxy ACT policy trained on --data (DemoSpeedup's entropy estimator)")
-    p.add_argument("--samples", type=int, default=8, help="z ~ N(0, I) samples per frame")
-    p.add_argument("--quantile", type=float, default=0.3, help="fraction of frames called precise (lowest spread)")
-    p.add_argument("--pad", type=int, default=2, help="frames each precise frame widens its segment by, either side")
-    p.add_argument("--precise-rate", type=int, default=1)
-    p.add_argument("--casual-rate", type=int, default=3)
+    p.add_argument("--samples", type=cli.int_at_least(1), default=8, help="z ~ N(0, I) samples per frame")
+    p.add_argument("--quantile", type=cli.unit_open(), default=0.3, help="fraction of frames called precise (lowest spread)")
+    p.add_argument("--pad", type=cli.int_at_least(0), default=2, help="frames each precise frame widens its segment by, either side")
+    p.add_argument("--precise-rate", type=cli.int_at_least(1), default=1)
+    p.add_argument("--casual-rate", type=cli.int_at_least(1), default=3)
     p.add_argument("--one-start", action="store_true", help="only start frame 0 (default: one episode per start)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=cli.seed(), default=0)
     args = p.parse_args()
     if (args.rate is None) == (not args.entropy):
         p.error("give exactly one of --rate R and --entropy")

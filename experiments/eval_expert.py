@@ -55,10 +55,10 @@ def merge(paths: list) -> list:
 def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=256, help="episodes per condition")
-    p.add_argument("--batch", type=int, default=None, help="episodes per jitted rollout (default: all at once)")
+    p.add_argument("--episodes", type=cli.int_at_least(1), default=256, help="episodes per condition")
+    p.add_argument("--batch", type=cli.int_at_least(1), default=None, help="episodes per jitted rollout (default: all at once)")
     p.add_argument("--tasks", nargs="+", default=["single", "four"], choices=sorted(env.TASKS))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=cli.seed(), default=0)
     p.add_argument("--merge", nargs="+", default=None, help="pool these expert_eval.json files instead")
     cli.add_physics_arguments(p)
     p.add_argument("--out", default="runs/expert")

@@ -7,6 +7,7 @@ The output folder is built beside --out under a temporary name and renamed when 
 """
 import argparse
 
+from ptejax.util import cli
 from ptejax.data.interop import aloha, lerobot, mp4
 
 
@@ -16,12 +17,12 @@ def parse(argv=None):
     p.add_argument("format", choices=["lerobot", "aloha"])
     p.add_argument("--data", required=True, help="ptejax dataset directory (with manifest.json)")
     p.add_argument("--out", required=True, help="destination folder (must not exist)")
-    p.add_argument("--fps", type=float, default=None, help="control rate, where the dataset records no ctrl_hz")
+    p.add_argument("--fps", type=cli.positive(), default=None, help="control rate, where the dataset records no ctrl_hz")
     g = p.add_argument_group("lerobot")
     g.add_argument("--task", default=lerobot.DEFAULT_TASK, help="the episodes' task string")
     g.add_argument("--vcodec", default=mp4.Codec.name, help="PyAV encoder, e.g. libx264, libsvtav1")
     g.add_argument("--pix-fmt", default=mp4.Codec.pix_fmt, help="yuv444p (full colour resolution) or yuv420p (plays in browsers)")
-    g.add_argument("--crf", type=int, default=mp4.Codec.crf, help="constant quality: 0 lossless (default), 18 ~40%% smaller and lossy")
+    g.add_argument("--crf", type=cli.integer(0, 63), default=mp4.Codec.crf, help="constant quality: 0 lossless (default), 18 ~40%% smaller and lossy")
     g = p.add_argument_group("aloha")
     g.add_argument("--pad", action="store_true",
                    help="pad episodes to one length (ACT's own loader stacks episodes)")

@@ -24,7 +24,7 @@ import numpy as np
 
 from ptejax.util import cli, cpu
 from ptejax.sim import env, expert, metrics, starts
-from ptejax.policies import saved, track
+from ptejax.policies import fit, saved, track
 from ptejax.closedloop import rollout_metrics, sweep
 from ptejax.studies import four_block as fb
 
@@ -48,30 +48,30 @@ def parse():
     p.add_argument("--policy", help="four-block checkpoint (train_act.py's run dir or ckpt)")
     p.add_argument("--tables-from", type=Path, default=None,
                    help="no simulation: rebuild table.csv and the plot in --out from DIR/episodes.csv")
-    p.add_argument("--f", type=int, nargs="+", default=[0, fb.PAPER["pte_f"]], help="f values (the first is the baseline)")
-    p.add_argument("--sweep", type=int, nargs="*", default=[15, 17, 21, 23], help="more f values around the paper's")
-    p.add_argument("--episodes", type=int, default=100, help="episodes per f (conditions in turn)")
-    p.add_argument("--expert-episodes", type=int, default=None,
+    p.add_argument("--f", type=cli.int_at_least(0), nargs="+", default=[0, fb.PAPER["pte_f"]], help="f values (the first is the baseline)")
+    p.add_argument("--sweep", type=cli.int_at_least(0), nargs="*", default=[15, 17, 21, 23], help="more f values around the paper's")
+    p.add_argument("--episodes", type=cli.int_at_least(1), default=100, help="episodes per f (conditions in turn)")
+    p.add_argument("--expert-episodes", type=cli.int_at_least(0), default=None,
                    help="demonstrator episodes (default: --episodes; 0: none)")
-    p.add_argument("--m", type=float, default=0.05, help="ensemble weight slope (paper: 0.05)")
-    p.add_argument("--batch", type=int, default=256, help="lanes per jitted batch (a multiple of the device count)")
-    p.add_argument("--stall-s", type=float, default=metrics.MetricsConfig.stall_s)
-    p.add_argument("--conflict-s", type=float, default=metrics.MetricsConfig.conflict_s)
-    p.add_argument("--seconds", type=float, default=None, help="episode length (default: the env's, 75 s)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--m", type=cli.finite(), default=0.05, help="ensemble weight slope (paper: 0.05)")
+    p.add_argument("--batch", type=cli.int_at_least(1), default=256, help="lanes per jitted batch (a multiple of the device count)")
+    p.add_argument("--stall-s", type=cli.positive(), default=metrics.MetricsConfig.stall_s)
+    p.add_argument("--conflict-s", type=cli.positive(), default=metrics.MetricsConfig.conflict_s)
+    p.add_argument("--seconds", type=cli.positive(), default=None, help="episode length (default: the env's, 75 s)")
+    p.add_argument("--seed", type=cli.seed(), default=0)
     p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS,
                    help="how the blocks are numbered at reset (random: the order before 2026-12-22)")
-    p.add_argument("--hold", type=float, default=None, metavar="M",
+    p.add_argument("--hold", type=cli.nonneg(), default=None, metavar="M",
                    help="a camera policy (state estimator + state policy): read each block whose estimate stays within M "
                         "metres of its first one there (rollout.hold_still; 0: off; default: the policy's own, saved.hold)")
     p.add_argument("--track", action="store_true",
                    help="a camera policy: read each block where its estimator first saw it, or in the gripper holding it "
                         "(ptejax/policies/track.py; default: the policy's own, saved.tracking; --hold M turns it off)")
-    p.add_argument("--track-radius", type=float, default=None, metavar="R",
+    p.add_argument("--track-radius", type=cli.positive(), default=None, metavar="R",
                    help="with --track: a closing gripper takes a block within R metres (default: track.TrackConfig's)")
-    p.add_argument("--track-reread", type=float, default=None, metavar="M",
+    p.add_argument("--track-reread", type=cli.positive(), default=None, metavar="M",
                    help="with --track: read a block whose grasp shut on nothing again once every TCP is M metres away")
-    p.add_argument("--video-f", type=int, nargs="*", default=None,
+    p.add_argument("--video-f", type=cli.int_at_least(0), nargs="*", default=None,
                    help="one video per f (default: the first two f; no values: no videos)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
     p.add_argument("--allow-bad-actions", action="store_true",
@@ -112,6 +112,7 @@ def main():
     fs, episodes, n_exp = sizes(args)
     batch = device_batch(args.batch, len(fs) * episodes)
     mcfg = metrics.MetricsConfig(stall_s=args.stall_s, conflict_s=args.conflict_s)
+    fit.check_saved(args.policy, "four")
     loaded = saved.load(args.policy)
     given = {"radius": args.track_radius, "reread": args.track_reread}
     tcfg = track.TrackConfig(**{k: v for k, v in given.items() if v is not None}) if args.track else "own"

@@ -10,6 +10,7 @@ frame rate, missing features) is refused with one line saying what, never guesse
 """
 import argparse
 
+from ptejax.util import cli
 from ptejax.sim import env
 from ptejax.data.interop import aloha, layout, lerobot
 
@@ -20,9 +21,9 @@ def parse(argv=None):
     p.add_argument("format", choices=["lerobot", "aloha"])
     p.add_argument("--src", required=True, help="LeRobot dataset root, or the folder of episode_<i>.hdf5")
     p.add_argument("--out", required=True, help="ptejax dataset directory to create (must not exist)")
-    p.add_argument("--fps", type=float, default=env.EnvConfig().ctrl_hz,
+    p.add_argument("--fps", type=cli.positive(), default=env.EnvConfig().ctrl_hz,
                    help="the control rate the data must have (default: the env's)")
-    p.add_argument("--source-fps", type=float, default=None,
+    p.add_argument("--source-fps", type=cli.positive(), default=None,
                    help="aloha: the files' frame rate, where they record none (ACT's files do not)")
     p.add_argument("--camera", action="append", default=[], metavar="EYE=NAME",
                    help=f"source camera for one of our eyes {list(layout.EYES)} (repeatable)")

@@ -21,7 +21,7 @@ import numpy as np
 
 from ptejax.util import cli, cpu, distributed, io
 from ptejax.sim import env
-from ptejax.policies import saved
+from ptejax.policies import fit, saved
 from ptejax.closedloop import evaluate, rollout, sweep
 
 DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy_camera"  # cameras + arm pose
@@ -88,13 +88,13 @@ def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", default=str(DEFAULT_POLICY), help="checkpoint folder (default: the shipped camera policy; assets/policy: state-only)")
-    p.add_argument("--f", type=int, nargs="+", default=[0, 5, 10, 15, 20])
-    p.add_argument("--episodes", type=int, default=100, help="episodes per f")
+    p.add_argument("--f", type=cli.int_at_least(0), nargs="+", default=[0, 5, 10, 15, 20])
+    p.add_argument("--episodes", type=cli.int_at_least(1), default=100, help="episodes per f")
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
     p.add_argument("--condition", default="basic", choices=list(env.CONDITIONS) + ["all"])
-    p.add_argument("--m", type=float, default=0.05, help="ensemble weight slope (paper: 0.05)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--videos", type=int, default=1, help="videos per f (0: none)")
+    p.add_argument("--m", type=cli.finite(), default=0.05, help="ensemble weight slope (paper: 0.05)")
+    p.add_argument("--seed", type=cli.seed(), default=0)
+    p.add_argument("--videos", type=cli.int_at_least(0), default=1, help="videos per f (0: none)")
     p.add_argument("--variants", nargs="+", default=["pte"], choices=sweep.VARIANTS,
                    help="pte (the paper) and/or grip_now (extension: grippers follow the f = 0 ensemble while "
                         "the poses look f steps ahead); all variants run in the same program")
@@ -113,6 +113,7 @@ def main():
     if not Path(args.policy).exists():
         p.error(f"--policy {args.policy}: no such file or folder")
     try:
+        fit.check_saved(args.policy, args.task)
         _, act_cfg, _ = saved.load(args.policy)
         sweep.validate(args.f, args.m, args.episodes, act_cfg.chunk)
         evaluate.check_policy(args.policy, args.seed)  # never on resets it was trained on

@@ -33,10 +33,11 @@ from pathlib import Path
 import jax
 
 from ptejax.util import checkpoint, cpu, distributed
+from ptejax.util import cli as argtypes  # the flags' ranges (cli() below is this script's entry point)
 from ptejax.sim import env
 from ptejax.nn import backbone, optim
 from ptejax.data import datasets
-from ptejax.policies import act
+from ptejax.policies import act, fit
 from ptejax.closedloop import collect, evaluate
 from ptejax.training import train
 
@@ -47,21 +48,21 @@ def parse(argv=None):
     p.add_argument("--data", required=True, help="dataset directory (with manifest.json)")
     p.add_argument("--collect", nargs=3, metavar=("TASK", "EPISODES", "SEED"), default=None,
                    help="collect the dataset into --data first if it has none (ptejax/closedloop/collect.py)")
-    p.add_argument("--collect-batch", type=int, default=256, help="episodes per jitted collection rollout")
+    p.add_argument("--collect-batch", type=argtypes.int_at_least(1), default=256, help="episodes per jitted collection rollout")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--preset", default="base", choices=sorted(act.PRESETS))
-    p.add_argument("--steps", type=int, default=6000)
-    p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--steps", type=argtypes.int_at_least(1), default=6000)
+    p.add_argument("--batch", type=argtypes.int_at_least(1), default=256)
+    p.add_argument("--lr", type=argtypes.positive(), default=1e-4)
     p.add_argument("--lr-scale", choices=optim.LR_SCALING, default="none",
                    help="scale --lr by (batch / --lr-ref-batch) ('linear') or its square root ('sqrt')")
-    p.add_argument("--lr-ref-batch", type=int, default=256, help="the batch --lr was tuned at")
-    p.add_argument("--warmup", type=int, default=200)
-    p.add_argument("--weight-decay", type=float, default=1e-4)
-    p.add_argument("--clip", type=float, default=1.0, help="global-norm clip (0: off)")
+    p.add_argument("--lr-ref-batch", type=argtypes.int_at_least(1), default=256, help="the batch --lr was tuned at")
+    p.add_argument("--warmup", type=argtypes.int_at_least(0), default=200)
+    p.add_argument("--weight-decay", type=argtypes.nonneg(), default=1e-4)
+    p.add_argument("--clip", type=argtypes.nonneg(), default=1.0, help="global-norm clip (0: off)")
     p.add_argument("--flat-adamw", action="store_true", help="AdamW as one update over the concatenated leaves")
-    p.add_argument("--min-lr-ratio", type=float, default=0.1, help="cosine floor as a fraction of lr")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--min-lr-ratio", type=argtypes.unit_closed(), default=0.1, help="cosine floor as a fraction of lr")
+    p.add_argument("--seed", type=argtypes.seed(), default=0)
     p.add_argument("--resume", action="store_true", help="continue from OUT/ckpt if present (else start afresh)")
     p.add_argument("--overwrite", action="store_true", help="start afresh over a run already in OUT")
     p.add_argument("--init-from", default=None,
@@ -70,35 +71,35 @@ def parse(argv=None):
                    help="start the image backbone from a perception probe of this layout (tools/perception_probe.py --save)")
     p.add_argument("--bf16", action="store_true", help="bfloat16 matmul/conv operands (and, --step fused, activations)")
     p.add_argument("--step", choices=act.STEPS, default="fused", help="the fast train step or the original one")
-    p.add_argument("--steps-per-call", type=int, default=1, help="optimiser steps per jitted call (a lax.scan)")
-    p.add_argument("--aug-shift", type=int, default=0, help="random-shift image augmentation by up to P pixels")
+    p.add_argument("--steps-per-call", type=argtypes.int_at_least(1), default=1, help="optimiser steps per jitted call (a lax.scan)")
+    p.add_argument("--aug-shift", type=argtypes.int_at_least(0), default=0, help="random-shift image augmentation by up to P pixels")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--images", dest="use_images", action="store_true", default=None)
     g.add_argument("--state-only", dest="use_images", action="store_false")
     p.add_argument("--no-state", action="store_true", help="ignore the privileged state (pose + images)")
     p.add_argument("--backbone", choices=sorted(backbone.BACKBONES), default=None)
-    p.add_argument("--cnn-channels", type=int, nargs="+", default=None, metavar="C",
+    p.add_argument("--cnn-channels", type=argtypes.int_at_least(1), nargs="+", default=None, metavar="C",
                    help="the cnn backbone's channels, one stride-2 stage each (more stages: fewer, coarser tokens)")
     p.add_argument("--conv-impl", choices=act.CONV_IMPLS, default=None, help="override the step's convolutions")
     p.add_argument("--attn-impl", choices=act.ATTN_IMPLS, default=None,
                    help="override the step's attention (cudnn: fused, on a GPU with --bf16)")
     p.add_argument("--block-tokens", action="store_true",
                    help="the privileged state as one token per block (and one for the flags), not one token")
-    p.add_argument("--aux-state", dest="aux_state_weight", type=float, default=None, metavar="W",
+    p.add_argument("--aux-state", dest="aux_state_weight", type=argtypes.nonneg(), default=None, metavar="W",
                    help="auxiliary loss (weight W): predict the privileged state at t from the encoder output "
                         "(for --no-state image policies: the features must see the blocks)")
-    p.add_argument("--kl-weight", type=float, default=None)
-    p.add_argument("--dropout", type=float, default=None)
-    p.add_argument("--log-every", type=int, default=50)
-    p.add_argument("--ckpt-every", type=int, default=1000)
-    p.add_argument("--eval-every", type=int, default=0, help="steps between closed-loop evaluations (0: off)")
-    p.add_argument("--eval-episodes", type=int, default=32, help="episodes per evaluation (a multiple of 4)")
-    p.add_argument("--eval-task", default=None, help="env task of the evaluation (default: the dataset's)")
-    p.add_argument("--eval-seed", type=int, default=1_000_003, help="seed of the evaluation episodes")
-    p.add_argument("--eval-seconds", type=float, default=None, help="evaluation episode horizon (default: the env's)")
-    p.add_argument("--stop-at", type=int, default=None, help="stop early (simulates preemption)")
+    p.add_argument("--kl-weight", type=argtypes.nonneg(), default=None)
+    p.add_argument("--dropout", type=argtypes.between(0, 1, hi_open=True), default=None)
+    p.add_argument("--log-every", type=argtypes.int_at_least(1), default=50)
+    p.add_argument("--ckpt-every", type=argtypes.int_at_least(1), default=1000)
+    p.add_argument("--eval-every", type=argtypes.int_at_least(0), default=0, help="steps between closed-loop evaluations (0: off)")
+    p.add_argument("--eval-episodes", type=argtypes.int_at_least(4), default=32, help="episodes per evaluation (a multiple of 4)")
+    p.add_argument("--eval-task", default=None, choices=sorted(env.TASKS), help="env task of the evaluation (default: the dataset's)")
+    p.add_argument("--eval-seed", type=argtypes.seed(), default=1_000_003, help="seed of the evaluation episodes")
+    p.add_argument("--eval-seconds", type=argtypes.positive(), default=None, help="evaluation episode horizon (default: the env's)")
+    p.add_argument("--stop-at", type=argtypes.int_at_least(1), default=None, help="stop early (simulates preemption)")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--max-seconds", type=float, default=None,
+    p.add_argument("--max-seconds", type=argtypes.positive(), default=None,
                    help="wall-time budget of the whole command (collection and compile included): stop with a "
                         "checkpoint at the first log step past it (--resume continues)")
     return p, p.parse_args(argv)
@@ -167,11 +168,15 @@ def main(argv=None):
         if args.max_seconds is not None and not args.max_seconds > 0:
             raise ValueError(f"--max-seconds {args.max_seconds}: expected a positive number of seconds")
         ocfg, tcfg = run_configs(args)  # before any collection: a bad flag fails at once
+        if args.collect is not None:
+            args.collect = argtypes.each("--collect", args.collect, (argtypes.one_of(sorted(env.TASKS)),
+                                                                     argtypes.int_at_least(1), argtypes.seed()))
         ensure_data(args)
         manifest = datasets.read_manifest(args.data)
         cfg = model_config(args, manifest)
         eval_fn = None
         if tcfg.eval_every:
+            fit.check_task(cfg, eval_task(args, manifest), f"the model of {args.data}")  # --eval-task fits it
             eval_fn = evaluate.make_eval_fn(eval_task(args, manifest), cfg, args.eval_episodes, args.eval_seed,
                                             args.eval_seconds)
     except ValueError as e:

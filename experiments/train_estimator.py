@@ -30,32 +30,32 @@ def parse(argv=None):
     """Command-line arguments."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, nargs="+", help="demonstration datasets with images")
-    p.add_argument("--held", type=int, default=8, help="the last dataset's last HELD episodes are held out")
-    p.add_argument("--resets", type=int, default=0, help="fresh resets added to the training frames")
-    p.add_argument("--posed-resets", type=int, default=0,
+    p.add_argument("--held", type=cli.int_at_least(1), default=8, help="the last dataset's last HELD episodes are held out")
+    p.add_argument("--resets", type=cli.int_at_least(0), default=0, help="fresh resets added to the training frames")
+    p.add_argument("--posed-resets", type=cli.int_at_least(0), default=0,
                    help="more fresh resets, with each arm joint posed within --arm-jitter of home (arms in view)")
-    p.add_argument("--arm-jitter", type=float, default=0.35, metavar="RAD", help="with --posed-resets")
-    p.add_argument("--every", type=int, default=1,
+    p.add_argument("--arm-jitter", type=cli.nonneg(), default=0.35, metavar="RAD", help="with --posed-resets")
+    p.add_argument("--every", type=cli.int_at_least(1), default=1,
                    help="keep every EVERY-th control step of each episode (long four-block episodes; held-out ones too; "
                         "a set recorded with collect_onpolicy.py --every is strided only by what is left)")
     p.add_argument("--like", default="small", choices=sorted(act.PRESETS), help="the backbone layout of this preset")
-    p.add_argument("--hidden", type=int, default=0,
+    p.add_argument("--hidden", type=cli.int_at_least(0), default=0,
                    help="the readout's hidden GELU units (0: linear; act.ACTConfig.estimator_hidden)")
-    p.add_argument("--keypoints", type=int, default=0, metavar="K",
+    p.add_argument("--keypoints", type=cli.int_at_least(0), default=0, metavar="K",
                    help="K spatial-softmax keypoints an eye instead of the flattened grid (act.ACTConfig.estimator_keypoints)")
-    p.add_argument("--position-std", type=float, default=None, metavar="M",
+    p.add_argument("--position-std", type=cli.positive(), default=None, metavar="M",
                    help="one normalisation scale (m) for every block position coordinate (default: each its std)")
     p.add_argument("--init-backbone", default=None, metavar="PROBE", help="start the backbone from a saved probe")
     p.add_argument("--init-from", default=None, metavar="ESTIMATOR",
                    help="start from a saved estimator (all its params and its normalisation; a longer run)")
-    p.add_argument("--steps", type=int, default=estimator.EstimatorConfig.steps)
-    p.add_argument("--batch", type=int, default=estimator.EstimatorConfig.batch)
-    p.add_argument("--lr", type=float, default=estimator.EstimatorConfig.lr)
-    p.add_argument("--steps-per-call", type=int, default=estimator.EstimatorConfig.steps_per_call)
-    p.add_argument("--max-seconds", type=float, default=None, help="stop training after this wall time")
+    p.add_argument("--steps", type=cli.int_at_least(1), default=estimator.EstimatorConfig.steps)
+    p.add_argument("--batch", type=cli.int_at_least(1), default=estimator.EstimatorConfig.batch)
+    p.add_argument("--lr", type=cli.positive(), default=estimator.EstimatorConfig.lr)
+    p.add_argument("--steps-per-call", type=cli.int_at_least(1), default=estimator.EstimatorConfig.steps_per_call)
+    p.add_argument("--max-seconds", type=cli.positive(), default=None, help="stop training after this wall time")
     p.add_argument("--compose", default=None, metavar="POLICY", help="a state policy to feed the estimate")
     p.add_argument("--half", action="store_true", help="the composed policy in float16")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=cli.seed(), default=0)
     p.add_argument("--out", default="runs/estimator")
     args = p.parse_args(argv)
     try:

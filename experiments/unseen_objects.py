@@ -30,7 +30,7 @@ import numpy as np
 from ptejax.util import cli, cpu, io
 from ptejax.sim import env, metrics, unseen, scene, tasks
 from ptejax.pte import executor
-from ptejax.policies import saved
+from ptejax.policies import fit, saved
 from ptejax.closedloop import rollout, rollout_metrics, sweep
 
 def run_object(name: str, loaded, cfg: env.EnvConfig, args, mcfg) -> dict:
@@ -146,17 +146,17 @@ def parse():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", required=True, help="an image policy without state (train_act.py --images --no-state)")
     p.add_argument("--objects", nargs="+", default=list(unseen.OBJECTS), choices=list(unseen.OBJECTS))
-    p.add_argument("--episodes", type=int, default=50, help="episodes per object and f")
-    p.add_argument("--f", type=int, nargs="+", default=[0])
-    p.add_argument("--m", type=float, default=0.05)
-    p.add_argument("--seconds", type=float, default=30.0, help="episode length (s)")
-    p.add_argument("--batch", type=int, default=256, help="lanes per jitted batch (a multiple of the device count)")
+    p.add_argument("--episodes", type=cli.int_at_least(1), default=50, help="episodes per object and f")
+    p.add_argument("--f", type=cli.int_at_least(0), nargs="+", default=[0])
+    p.add_argument("--m", type=cli.finite(), default=0.05)
+    p.add_argument("--seconds", type=cli.positive(), default=30.0, help="episode length (s)")
+    p.add_argument("--batch", type=cli.int_at_least(1), default=256, help="lanes per jitted batch (a multiple of the device count)")
     p.add_argument("--task", default="single", choices=("single", "four"),
                    help="the scene: the object alone (a single-block policy), or among three bricks (a four-block policy)")
     p.add_argument("--layout", default="four", choices=unseen.LAYOUTS,
                    help="with --task single, where the object starts: four-block slots (the paper's scene) or a single block's region")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--videos", type=int, default=len(unseen.OBJECTS), help="videos of the first N objects (0: none)")
+    p.add_argument("--seed", type=cli.seed(), default=0)
+    p.add_argument("--videos", type=cli.int_at_least(0), default=len(unseen.OBJECTS), help="videos of the first N objects (0: none)")
     p.add_argument("--full", action="store_true", help="on a CPU, run the whole configuration anyway")
     p.add_argument("--out", default="runs/unseen_objects")
     return p.parse_args()
@@ -202,13 +202,11 @@ def write(outdir: Path, args, results: dict, rows: list[dict], walls: dict) -> N
 def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     args = parse()
+    fit.check_saved(args.policy, args.task)
     loaded = saved.load(args.policy)
     check_policy(args.policy, loaded[1])
     sizes(args)
     cfg = env.EnvConfig(task=args.task, **loaded[1].env_images, max_seconds=args.seconds)
-    if loaded[1].state_from_images and loaded[1].state_dim != cfg.state_dim:
-        raise SystemExit(f"--task {args.task}: {args.policy} reads the state of {(loaded[1].state_dim - 2) // env.BLOCK_FEATURES} "
-                         f"block(s), the {args.task} scene has {cfg.n_blocks}")
     results, walls, outdir = {}, {}, Path(args.out)
     for name in args.objects:
         t0 = time.time()

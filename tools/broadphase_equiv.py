@@ -1,11 +1,16 @@
 """Demonstrator episodes with and without MJX's broadphase (max_geom_pairs): the same outcomes?"""
-import sys as _s
+import argparse
 import jax, jax.numpy as jnp, numpy as np
 from ptejax.util import cpu
 from ptejax.sim import env, expert
 cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
 from ptejax.closedloop import rollout
-task, B, k = _s.argv[1], int(_s.argv[2]), int(_s.argv[3])
+from ptejax.util import cli
+_p = argparse.ArgumentParser(description=__doc__)
+_p.add_argument("task", choices=sorted(env.TASKS))
+_p.add_argument("batch", type=cli.int_at_least(1), help="episodes")
+_p.add_argument("k", type=cli.int_at_least(1), help="max_geom_pairs compared with all pairs")
+task, B, k = (lambda a: (a.task, a.batch, a.k))(_p.parse_args())
 res = {}
 for name, mgp in (("all", None), (f"k{k}", k)):
     world = env.make(env.EnvConfig(task=task, max_geom_pairs=mgp))

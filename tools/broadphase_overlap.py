@@ -1,10 +1,14 @@
 """How many contact pairs have overlapping bounding spheres during demonstrator episodes (max_geom_pairs safety)."""
-import sys as _s
+import argparse
 import jax, jax.numpy as jnp, numpy as np
 from ptejax.util import cpu
 from ptejax.sim import env, expert
 cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
-task = _s.argv[1]; B = int(_s.argv[2])
+from ptejax.util import cli
+_p = argparse.ArgumentParser(description=__doc__)
+_p.add_argument("task", choices=sorted(env.TASKS))
+_p.add_argument("batch", type=cli.int_at_least(1), help="episodes")
+task, B = (lambda a: (a.task, a.batch))(_p.parse_args())
 world = env.make(env.EnvConfig(task=task))
 m = world.model
 g1, g2 = np.asarray(m.pair_geom1), np.asarray(m.pair_geom2)

@@ -37,29 +37,29 @@ def parse():
     """Command-line arguments."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--estimator", default=None, help="a saved estimator (estimator.npz)")
-    p.add_argument("--fit", type=int, default=None, metavar="STEPS", help="train a fresh one on resets instead")
+    p.add_argument("--fit", type=cli.int_at_least(1), default=None, metavar="STEPS", help="train a fresh one on resets instead")
     p.add_argument("--task", default="four", choices=sorted(env.TASKS), help="with --fit")
-    p.add_argument("--train-resets", type=int, default=4096, help="with --fit")
-    p.add_argument("--hidden", type=int, default=0, help="with --fit: the readout's hidden units (0: linear)")
-    p.add_argument("--keypoints", type=int, default=0, metavar="K",
+    p.add_argument("--train-resets", type=cli.int_at_least(1), default=4096, help="with --fit")
+    p.add_argument("--hidden", type=cli.int_at_least(0), default=0, help="with --fit: the readout's hidden units (0: linear)")
+    p.add_argument("--keypoints", type=cli.int_at_least(0), default=0, metavar="K",
                    help="with --fit: K spatial-softmax keypoints an eye instead of the flattened grid (act.ACTConfig.estimator_keypoints)")
-    p.add_argument("--position-std", type=float, default=None, help="with --fit: one scale (m) for block positions")
-    p.add_argument("--max-seconds", type=float, default=None, help="with --fit: the training's wall-time budget")
+    p.add_argument("--position-std", type=cli.positive(), default=None, help="with --fit: one scale (m) for block positions")
+    p.add_argument("--max-seconds", type=cli.positive(), default=None, help="with --fit: the training's wall-time budget")
     p.add_argument("--probe", default="assets/probe_small/probe.npz", help="with --fit: the backbone's start")
     p.add_argument("--stages", type=int, default=4, choices=(2, 3, 4),
                    help="with --fit: the backbone's first STAGES stages of the probe's four (3: a feature grid twice as fine)")
-    p.add_argument("--arm-jitter", type=float, default=0.0, metavar="RAD",
+    p.add_argument("--arm-jitter", type=cli.nonneg(), default=0.0, metavar="RAD",
                    help="with --fit: its training resets with each arm joint posed within RAD of home (arms in view)")
-    p.add_argument("--train-posed", type=int, default=0, metavar="N",
+    p.add_argument("--train-posed", type=cli.int_at_least(0), default=0, metavar="N",
                    help="with --fit: N more training resets with the arms posed within 0.35 rad (or --arm-jitter)")
     p.add_argument("--init-from", default=None, metavar="EST", help="with --fit: start from this saved estimator")
-    p.add_argument("--batch", type=int, default=32, help="with --fit: frames a step")
-    p.add_argument("--lr", type=float, default=5e-4, help="with --fit: the peak learning rate")
-    p.add_argument("--frames-batch", type=int, default=64, help="resets rendered at once")
+    p.add_argument("--batch", type=cli.int_at_least(1), default=32, help="with --fit: frames a step")
+    p.add_argument("--lr", type=cli.positive(), default=5e-4, help="with --fit: the peak learning rate")
+    p.add_argument("--frames-batch", type=cli.int_at_least(1), default=64, help="resets rendered at once")
     p.add_argument("--save", default=None, help="with --fit: write the trained estimator here (estimator.npz)")
-    p.add_argument("--resets", type=int, default=256)
+    p.add_argument("--resets", type=cli.int_at_least(1), default=256)
     p.add_argument("--block-order", default="visual", choices=starts.BLOCK_ORDERS)
-    p.add_argument("--seed", type=int, default=777)
+    p.add_argument("--seed", type=cli.seed(), default=777)
     p.add_argument("--out", required=True, help="the JSON report")
     return p.parse_args()
 

@@ -28,7 +28,7 @@ import numpy as np
 from ptejax.util import cli, cpu, io
 from ptejax.sim import env
 from ptejax.data import datasets
-from ptejax.policies import act, saved
+from ptejax.policies import act, fit, saved
 
 # Layout of the 26 action numbers, per arm: p (3), i (3), j (3), k (3), grip (1).
 GROUPS = {"position_mm": [0, 1, 2, 13, 14, 15], "rotation": list(range(3, 12)) + list(range(16, 25)),
@@ -71,6 +71,7 @@ def early_batch(ds, norm, cfg, t_max: int, stride: int) -> dict:
 def evaluate(path: str, data_dir: str, batches: int, batch_size: int, seed: int, first_seconds=None) -> dict:
     """Held-out errors of the policy at `path` on `batches` random batches of the dataset at `data_dir`
     (or, with first_seconds, on every episode's first seconds, every 0.1 s)."""
+    fit.check_data(fit.saved_config(path), datasets.read_manifest(data_dir), path, data_dir)
     params, cfg, norm = saved.load(path)
     aux = bool(cfg.aux_state_weight)  # a head that reads the state from the images: how well it sees
     keys = ["pose", "action"] + (["images"] if cfg.reads_images else []) + (["state"] if cfg.use_state or aux else [])
@@ -121,10 +122,10 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policy", required=True, help="a checkpoint or an exported policy (.npz)")
     p.add_argument("--data", required=True, help="a dataset folder from collect_demos.py (not trained on)")
-    p.add_argument("--batches", type=int, default=8)
-    p.add_argument("--batch", type=int, default=64)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--first-seconds", type=float, default=None,
+    p.add_argument("--batches", type=cli.int_at_least(1), default=8)
+    p.add_argument("--batch", type=cli.int_at_least(1), default=64)
+    p.add_argument("--seed", type=cli.seed(), default=0)
+    p.add_argument("--first-seconds", type=cli.positive(), default=None,
                    help="only every episode's first S seconds (the approach to the first grasp), every 0.1 s")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)

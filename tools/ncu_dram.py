@@ -17,7 +17,7 @@ UNITS = {"byte": 1, "kbyte": 1e3, "mbyte": 1e6, "gbyte": 1e9, "tbyte": 1e12}
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("csv")
-    p.add_argument("--steps", type=int, default=1, help="optimiser steps in the profiled window")
+    p.add_argument("--steps", type=cli.int_at_least(1), default=1, help="optimiser steps in the profiled window")
     p.add_argument("--out", default=None)
     args = p.parse_args()
     text = open(args.csv).read()

@@ -19,7 +19,7 @@ import numpy as np
 from ptejax.util import cli, cpu, io
 from ptejax.sim import env
 from ptejax.pte import executor
-from ptejax.policies import saved
+from ptejax.policies import fit, saved
 from ptejax.closedloop import rollout, sweep
 from ptejax.studies import grasp_trace
 
@@ -27,14 +27,15 @@ def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", default=str(Path(__file__).resolve().parent.parent / "assets" / "policy"))
-    p.add_argument("--f", type=int, nargs="+", default=[0, 5, 10])
+    p.add_argument("--f", type=cli.int_at_least(0), nargs="+", default=[0, 5, 10])
     p.add_argument("--variants", nargs="+", default=["pte", "grip_now"], choices=["pte", "grip_now"])
-    p.add_argument("--episodes", type=int, default=4)
-    p.add_argument("--steps", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=cli.int_at_least(1), default=4)
+    p.add_argument("--steps", type=cli.int_at_least(1), default=200)
+    p.add_argument("--seed", type=cli.seed(), default=0)
     p.add_argument("--task", default="single", choices=["single", "four"], help="four: the trace follows block 0, the first sorted")
     p.add_argument("--out", default="runs/trace_grasp")
     args = p.parse_args()
+    fit.check_saved(args.policy, args.task)
     params, act_cfg, norm = saved.load(args.policy)
     if args.episodes < 1 or args.steps < 1:
         p.error(f"--episodes {args.episodes} / --steps {args.steps}: both must be at least 1")

@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ptejax.util import cli
+
 import numpy as np
 
 LANES = 8  # (f, episode) lanes of the sweep check
@@ -170,9 +172,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("check", choices=["sweep", "train"])
     p.add_argument("--out", required=True, help="folder for <check>_p<process>.npz (and the train runs)")
-    p.add_argument("--local", type=int, default=0, help="start this many local CPU processes instead")
-    p.add_argument("--devices", type=int, default=2, help="with --local: forced CPU devices per process")
-    p.add_argument("--timeout", type=float, default=900, help="with --local: seconds before all are killed")
+    p.add_argument("--local", type=cli.int_at_least(0), default=0, help="start this many local CPU processes instead")
+    p.add_argument("--devices", type=cli.int_at_least(1), default=2, help="with --local: forced CPU devices per process")
+    p.add_argument("--timeout", type=cli.positive(), default=900, help="with --local: seconds before all are killed")
     args = p.parse_args(argv)
     if args.local:
         spawn_local([args.check, "--out", args.out], args.local, args.devices, args.timeout)

@@ -34,6 +34,7 @@ import math
 import jax
 import jax.numpy as jnp
 
+from ptejax.util import cli
 from ptejax.sim import control, env, judge, scene, tasks
 
 GOAL = 5  # per arm: x, y, z, yaw, grip
@@ -143,7 +144,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--demonstrator", default="teleop", choices=DEMONSTRATORS,
                    help="teleop: random dwells at grasps and releases (default); classic: the earlier one, none")
     for name, unit, what in FLAGS:
-        g.add_argument("--" + name.replace("_", "-"), type=float, default=None,
+        g.add_argument("--" + name.replace("_", "-"), type=cli.positive() if name == "dart_tau" else cli.nonneg(), default=None,
                        help=f"{what} ({unit + ', ' if unit else ''}default: the demonstrator's)")
 
 
