@@ -107,6 +107,8 @@ def test_a_camera_name_leading_out_is_refused(lr, tmp_path):
     t = t.rename_columns([c.replace("observation.images.head_l", "observation.images.x/../../../outside")
                           for c in t.column_names])
     pq.write_table(t, src / EPISODES)
+    (src / "videos/observation.images.x").mkdir()  # so that the path would resolve, were it followed
+    shutil.copytree(src / "videos/observation.images.head_l", tmp_path / "sub/outside")
     refused(src, tmp_path, r"video file 'videos/observation\.images\.x/\.\./\.\./\.\./outside/.*no '\.\.'",
             camera_map={"head_l": "x/../../../outside"})
 
