@@ -103,7 +103,7 @@ def parse_args():
     """Command-line options."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--batches", type=cli.int_at_least(1), nargs="+", default=[64, 1024, 4096])
-    p.add_argument("--res", default="64x48", help="per-eye width x height")
+    p.add_argument("--res", type=cli.Size(), default="64x48", help="per-eye width x height")
     p.add_argument("--task", default="four", choices=sorted(env.TASKS))
     p.add_argument("--layouts", nargs="+", default=["major", "last"], choices=["major", "last"],
                    help="intersection-grid layouts: (geom, eye, row, col) or (eye, row, col, geom)")

@@ -37,7 +37,7 @@ def main():
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
     p.add_argument("--episodes", type=cli.int_at_least(1), default=1000)
     p.add_argument("--batch", type=cli.int_at_least(1), default=256, help="episodes per jitted rollout (and per shard)")
-    p.add_argument("--image-size", default="64x48", help="per-eye W x H of the stored images")
+    p.add_argument("--image-size", type=cli.Size(), default="64x48", help="per-eye W x H of the stored images")
     p.add_argument("--state-only", action="store_true", help="store no images")
     p.add_argument("--supersample", type=cli.int_at_least(1), default=1,
                    help="rays per pixel side, averaged (area sampling: sub-pixel edges show as blends)")

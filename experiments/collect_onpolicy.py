@@ -22,7 +22,7 @@ def main():
     p.add_argument("--policy", required=True, help="a policy folder or checkpoint")
     p.add_argument("--episodes", type=cli.int_at_least(1), default=256)
     p.add_argument("--batch", type=cli.int_at_least(1), default=128, help="episodes per jitted rollout (and per shard)")
-    p.add_argument("--image-size", default=None, help="per-eye W x H for a policy that reads no images (e.g. 64x48)")
+    p.add_argument("--image-size", type=cli.Size(), default=None, help="per-eye W x H for a policy that reads no images (e.g. 64x48)")
     p.add_argument("--supersample", type=cli.int_at_least(1), default=1)
     p.add_argument("--f", type=cli.int_at_least(0), default=0, help="the proleptic variable of the episodes")
     p.add_argument("--tail", type=cli.int_at_least(0), default=10, help="steps kept after the first success")

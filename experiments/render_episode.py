@@ -32,7 +32,7 @@ def parse_args():
     p.add_argument("--condition", type=int, default=0, choices=range(len(env.CONDITIONS)),
                    help="0 basic, 1 boxes swapped, 2 lights off, 3 both")
     p.add_argument("--seed", type=cli.seed(), default=0)
-    p.add_argument("--res", default="320x240", help="per-eye width x height (up to 640x480)")
+    p.add_argument("--res", type=cli.Size(640, 480), default="320x240", help="per-eye width x height (up to 640x480)")
     p.add_argument("--chunk", type=cli.int_at_least(1), default=50, help="control steps per jitted scan")
     p.add_argument("--tail", type=cli.nonneg(), default=1.5, help="seconds shown after the episode is done")
     p.add_argument("--max-seconds", type=cli.positive(), default=None, help="cut the video after this much sim time")

@@ -50,7 +50,7 @@ argparse.ArgumentParser.parse_known_args = capture
 
 
 def numeric(a):
-    return a.type in (int, float) or isinstance(a.type, (cli.Range, cli.Count))
+    return a.type in (int, float) or isinstance(a.type, (cli.Range, cli.Count, cli.Size))
 
 
 def valid(a):
@@ -62,7 +62,7 @@ def valid(a):
         if t.lo is not None and t.hi is not None:
             return str(t.lo if t.kind is int else (t.lo + t.hi) / 2)
         return str(t.lo + 1 if t.lo is not None else t.hi - 1 if t.hi is not None else 1)
-    return "1" if t in (int, float) or isinstance(t, cli.Count) else "x"
+    return "1" if t in (int, float) or isinstance(t, cli.Count) else "64x48" if isinstance(t, cli.Size) else "x"
 
 
 def tokens(a, value):
@@ -122,7 +122,7 @@ for script in scripts:
             row["base"] = parse(parser, argv(valid(a)))
             defaults = a.default if isinstance(a.default, (list, tuple)) else [a.default]
             try:
-                [a.type(str(v)) for v in defaults if v is not None and not isinstance(v, str)]
+                [a.type(str(v)) for v in defaults if v is not None and (isinstance(a.type, cli.Size) or not isinstance(v, str))]
                 row["default_ok"] = True
             except (argparse.ArgumentTypeError, ValueError, TypeError):
                 row["default_ok"] = False
@@ -149,7 +149,7 @@ def allowed_by(row: dict, text: str) -> bool:
     """Whether the flag's declared range admits the probe value (this test's own rule)."""
     if row["choices"] is not None:
         return text in row["choices"]
-    if "range" not in row:  # cli.Count: 'auto', 'all' or an integer >= 1
+    if "range" not in row:  # cli.Count ('auto', 'all' or an integer >= 1) or cli.Size ('WxH')
         return text not in PROBES
     r, x = row["range"], float(text)
     if not math.isfinite(x):
@@ -213,7 +213,7 @@ def table(walk) -> str:
 
 TABLE_HEAD = """# Command-line ranges
 
-Every numeric flag of every script declares the values it allows (`ptejax/util/cli.py`'s argparse types);
+Every numeric flag (and image size) of every script declares the values it allows (`ptejax/util/cli.py`'s argparse types);
 anything else is refused by argparse with one line naming the flag and the range, exit status 2, before
 the script does any work. `tests/test_cli.py` walks every parser, feeds each flag NaN, inf, -1 and 0, and
 checks this table against the parsers (regenerate it with `PTEJAX_WRITE_DOCS=1 pytest tests/test_cli.py`).
@@ -248,9 +248,10 @@ def test_ranges_parse_and_refuse_with_argparses_own_line():
     p.add_argument("--seed", type=cli.seed())
     p.add_argument("--q", type=cli.unit_open())
     p.add_argument("--pairs", type=cli.count_arg)
+    p.add_argument("--res", type=cli.Size(640, 480))
     a = p.parse_args(["--dropout", "0", "--kl-weight=0", "--n", "1", "7", "--seed", "2147483647", "--q", "0.5",
-                      "--pairs", "all"])
-    assert (a.dropout, a.kl_weight, a.n, a.seed, a.q, a.pairs) == (0.0, 0.0, [1, 7], 2**31 - 1, 0.5, None)
+                      "--pairs", "all", "--res", "640x480"])
+    assert (a.dropout, a.kl_weight, a.n, a.seed, a.q, a.pairs, a.res) == (0.0, 0.0, [1, 7], 2**31 - 1, 0.5, None, "640x480")
     assert p.parse_args(["--pairs", "auto"]).pairs == "auto" and p.parse_args(["--pairs", "3"]).pairs == 3
     refused = {("--dropout", "1"): "invalid float value: '1' (allowed: a finite number in [0, 1))",
                ("--dropout", "-0.1"): "(allowed: a finite number in [0, 1))",
@@ -262,7 +263,9 @@ def test_ranges_parse_and_refuse_with_argparses_own_line():
                ("--seed", "-1"): "argument --seed: invalid int value: '-1' (allowed: an integer in [0, 2147483647])",
                ("--seed", "2147483648"): "invalid int value: '2147483648'",
                ("--q", "0"): "(allowed: a finite number in (0, 1))", ("--q", "1"): "in (0, 1)",
-               ("--pairs", "0"): "argument --pairs: invalid count value: '0' (allowed: 'auto', 'all' or an integer >= 1)"}
+               ("--pairs", "0"): "argument --pairs: invalid count value: '0' (allowed: 'auto', 'all' or an integer >= 1)",
+               ("--res", "641x480"): "argument --res: invalid size value: '641x480' (allowed: WxH, two integers >= 1, at most 640x480)",
+               ("--res", "64x0"): "invalid size value: '64x0'", ("--res", "64"): "invalid size value: '64'"}
     for (flag, value), line in refused.items():
         with pytest.raises(SystemExit) as e:
             import contextlib, io

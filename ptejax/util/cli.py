@@ -155,6 +155,28 @@ def one_of(choices):
 
 
 @dataclasses.dataclass(frozen=True)
+class Size:
+    """An argparse `type=` for an image size 'WxH' (positive ints, each at most max_w, max_h); returns the text."""
+
+    max_w: int | None = None
+    max_h: int | None = None
+    __name__ = "size"
+
+    def allowed(self) -> str:
+        """The values in words."""
+        most = f", at most {self.max_w}x{self.max_h}" if self.max_w else ""
+        return f"WxH, two integers >= 1{most}"
+
+    def __call__(self, text: str) -> str:
+        """Check text; refuse anything else (argparse.ArgumentTypeError)."""
+        w, sep, h = text.lower().partition("x")
+        ok = sep and w.isdigit() and h.isdigit() and int(w) >= 1 and int(h) >= 1
+        if not ok or (self.max_w and (int(w) > self.max_w or int(h) > self.max_h)):
+            raise argparse.ArgumentTypeError(f"invalid size value: {text!r} (allowed: {self.allowed()})")
+        return text
+
+
+@dataclasses.dataclass(frozen=True)
 class Count:
     """Command-line form of EnvConfig.max_geom_pairs / max_contact_points: 'auto', 'all' (None) or an int >= 1."""
 
