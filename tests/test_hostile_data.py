@@ -189,8 +189,12 @@ def test_oversized_numbers_in_the_episode_rows_are_refused(lr, tmp_path, name, v
     ({"total_episodes": "3"}, r"total_episodes '3' is not an integer"),
     ({"chunks_size": 0}, r"chunks_size 0 is outside \[1, "),
     ({"chunks_size": True}, r"chunks_size True is not an integer"),
+    ({"fps": "20"}, r"fps '20' is not a number"),
+    ({"features": {"action": 5}}, r"feature 'action' is 5; expected"),
+    ({"features": {"action": {"dtype": "float32", "shape": ["26"]}}}, r"""feature 'action' is .*"shape": \["26"\]"""),
+    ({"features": {"action": {"dtype": "float32", "shape": [10**30]}}}, r"feature 'action' is .*; expected"),
 ])
-def test_oversized_numbers_in_info_are_refused(lr, tmp_path, fields, match):
+def test_oversized_or_malformed_info_is_refused(lr, tmp_path, fields, match):
     src = copy_of(lr[1], tmp_path)
     edit_info(src, **fields)
     refused(src, tmp_path, match)

@@ -192,6 +192,13 @@ def read_info(src: Path) -> dict:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
         raise ValueError(f"{path}: expected a JSON object with a 'features' object")
+    for name, f in info["features"].items():  # what the import reads of each feature, typed
+        typed = isinstance(f, dict) and isinstance(f.get("dtype"), str) and isinstance(f.get("shape"), list)
+        if not typed or not all(type(d) is int and 0 <= d <= safe.MAX_INDEX for d in f["shape"]):
+            raise ValueError(f"{path}: feature {name!r} is {json.dumps(f)[:80]}; expected "
+                             "{\"dtype\": a string, \"shape\": [integers in [0, 10^9]], ...}")
+    if isinstance(info.get("fps"), bool) or not isinstance(info.get("fps", 0), (int, float)):
+        raise ValueError(f"{path}: fps {info['fps']!r} is not a number")
     version = str(info.get("codebase_version"))
     if not version.startswith("v3."):
         raise ValueError(f"{path}: codebase_version {version!r}, expected v3.x (convert older datasets with "
