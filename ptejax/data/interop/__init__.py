@@ -4,6 +4,7 @@
     staging  atomic output folders and writing imported episodes as a ptejax dataset
     mp4      video streams (PyAV)
     stats    feature statistics as LeRobot records them
+    safe     imported metadata as untrusted input: paths confined to the source, our own template formatter
     lerobot  LeRobotDataset v3.0 export and import
     aloha    ACT/ALOHA HDF5 export and import
 
