@@ -23,6 +23,16 @@ and ckpt_best continued. The one command, for every job of the run:
 
     python experiments/train_act.py --data runs/demos_single --collect single 400 0 --out runs/act \\
         --preset base --bf16 --steps-per-call 10 --steps 20000 --eval-every 1000 --max-seconds 420 --resume
+
+Many policies in one program. --replicas K trains K policies as ONE vmapped, jitted step (ptejax/training/
+replicas.py): replica r runs seed --seed + r and, for each `--vary NAME=V1,...,VK`, its own value of NAME
+(seed, lr, kl-weight, dropout, aug-shift, or episodes: FIRST:END or N, a range of the dataset's episodes);
+everything else comes from the flags as for one run. Each replica is a run of its own in OUT/replica{r}
+(the files above, and replica.json with its values); --resume, --max-seconds, --stop-at and --eval-every
+apply to all. A list of the wrong length is refused in one line. A seed and lr sweep:
+
+    python experiments/train_act.py --data runs/demos_single --out runs/sweep --preset small --state-only \\
+        --replicas 4 --vary seed=0,1,0,1 --vary lr=1e-4,1e-4,3e-4,3e-4
 """
 
 import argparse
@@ -39,7 +49,7 @@ from ptejax.nn import backbone, optim
 from ptejax.data import datasets
 from ptejax.policies import act, fit
 from ptejax.closedloop import collect, evaluate
-from ptejax.training import train
+from ptejax.training import replicas, train
 
 
 def parse(argv=None):
@@ -102,6 +112,12 @@ def parse(argv=None):
     p.add_argument("--max-seconds", type=argtypes.positive(), default=None,
                    help="wall-time budget of the whole command (collection and compile included): stop with a "
                         "checkpoint at the first log step past it (--resume continues)")
+    p.add_argument("--replicas", type=argtypes.int_at_least(1), default=None, metavar="K",
+                   help="train K policies as one vmapped program, into OUT/replica0 .. OUT/replica{K-1}; replica r "
+                        "runs seed --seed + r unless --vary seed=... gives the seeds")
+    p.add_argument("--vary", action="append", default=[], metavar="NAME=V1,...,VK",
+                   help=f"with --replicas K: one value per replica, comma-separated, for NAME in {', '.join(VARY)} "
+                        "(episodes: FIRST:END or N for the first N); repeat for several names; the rest from the flags")
     return p, p.parse_args(argv)
 
 
@@ -150,6 +166,44 @@ def run_configs(args):
     return ocfg, tcfg
 
 
+def episode_range(text: str) -> tuple:
+    """'FIRST:END' -> (FIRST, END); 'N' -> (0, N)."""
+    first, sep, end = text.rpartition(":")
+    return (int(first), int(end)) if sep else (0, int(end))
+
+
+VARY = {"seed": int, "lr": float, "kl-weight": float, "dropout": float, "aug-shift": int, "episodes": episode_range}
+
+
+def replica_list(args, ocfg, tcfg) -> list | None:
+    """--replicas K and --vary as K replicas.Replica (None without --replicas); ValueError names a bad one."""
+    if args.replicas is None:
+        if args.vary:
+            raise ValueError(f"--vary {args.vary[0]}: needs --replicas K")
+        return None
+    k = args.replicas
+    if k < 1:
+        raise ValueError(f"--replicas {k}: expected an integer >= 1")
+    values = {"seed": [args.seed + r for r in range(k)]}
+    for item in args.vary:
+        name, sep, text = item.partition("=")
+        if not sep or name not in VARY:
+            raise ValueError(f"--vary {item!r}: expected NAME=V1,...,V{k} with NAME one of {', '.join(VARY)}")
+        parts = text.split(",")
+        if len(parts) != k:
+            raise ValueError(f"--vary {name}={text}: {len(parts)} value(s) for --replicas {k}; expected {k}")
+        try:
+            values[name] = [VARY[name](v) for v in parts]
+        except ValueError:
+            raise ValueError(f"--vary {name}={text}: expected {k} values of type {VARY[name].__name__}") from None
+    if "lr" in values:
+        values["lr"] = [optim.scale_lr(lr, args.batch, args.lr_ref_batch, args.lr_scale) for lr in values["lr"]]
+    reps = [replicas.Replica(**{n.replace("-", "_"): v[r] for n, v in values.items()}) for r in range(k)]
+    for rep in reps:
+        replicas.run_configs(ocfg, tcfg, rep)  # a bad lr, seed or aug_shift fails here, before any collection
+    return reps
+
+
 def eval_task(args, manifest) -> str:
     """The evaluation's env task: --eval-task, else the collector's."""
     task = args.eval_task or manifest["config"].get("collector", {}).get("task")
@@ -168,6 +222,7 @@ def main(argv=None):
         if args.max_seconds is not None and not args.max_seconds > 0:
             raise ValueError(f"--max-seconds {args.max_seconds}: expected a positive number of seconds")
         ocfg, tcfg = run_configs(args)  # before any collection: a bad flag fails at once
+        reps = replica_list(args, ocfg, tcfg)
         if args.collect is not None:
             args.collect = argtypes.each("--collect", args.collect, (argtypes.one_of(sorted(env.TASKS)),
                                                                      argtypes.int_at_least(1), argtypes.seed()))
@@ -192,6 +247,11 @@ def main(argv=None):
           f"{act.forward_flops(cfg) / 1e9:.3f} GFLOP forward/example; step {args.step}, lr {ocfg.lr:.3g}")
     say(f"data: {ds.lengths.size} episodes, {ds.lengths.sum()} steps; "
           f"{len(jax.local_devices())} device(s): {jax.local_devices()[0].device_kind}")
+    if reps is not None:  # K runs at once, each a run of its own in OUT/replica{r}
+        return replicas.fit(ds, cfg, ocfg, tcfg, reps, [Path(args.out) / f"replica{r}" for r in range(len(reps))],
+                            resume=args.resume, stop_at=args.stop_at, eval_fn=eval_fn, progress=not args.no_progress,
+                            init_from=args.init_from, init_backbone=args.init_backbone, overwrite=args.overwrite,
+                            max_seconds=None if args.max_seconds is None else args.max_seconds - (time.time() - t0))
     return train.fit(ds, cfg, ocfg, tcfg, args.out, resume=args.resume, stop_at=args.stop_at, eval_fn=eval_fn,
                      progress=not args.no_progress, init_from=args.init_from, init_backbone=args.init_backbone,
                      max_seconds=None if args.max_seconds is None else args.max_seconds - (time.time() - t0),

@@ -362,10 +362,10 @@ def unnormalize(norm, name, x):
     return x * norm[name]["std"] + norm[name]["mean"]
 
 
-def sample_indices(key, dev_ds, batch_size, chunk, n_obs=2):
-    """Flat step indices: obs (B, n_obs), actions (B, k), and is_pad (B, k)."""
-    n = dev_ds["step_ep"].shape[0]
-    i = jax.random.randint(key, (batch_size,), 0, n)  # (B,) uniform over valid steps
+def sample_indices(key, dev_ds, batch_size, chunk, n_obs=2, span=None):
+    """Flat step indices: obs (B, n_obs), actions (B, k), and is_pad (B, k); span: (lo, hi) steps to draw from."""
+    lo, hi = (0, dev_ds["step_ep"].shape[0]) if span is None else span  # span may be traced: whole episodes
+    i = jax.random.randint(key, (batch_size,), lo, hi)  # (B,) uniform over valid steps
     ep = dev_ds["step_ep"][i]
     start, length = dev_ds["ep_start"][ep], dev_ds["ep_len"][ep]
     t = i - start
@@ -378,7 +378,7 @@ def sample_indices(key, dev_ds, batch_size, chunk, n_obs=2):
 
 
 @jax.named_scope("sample")
-def sample(key, dev_ds, batch_size, chunk, n_obs=2, sharding=None) -> dict:
+def sample(key, dev_ds, batch_size, chunk, n_obs=2, sharding=None, span=None) -> dict:
     """A normalised training batch (jittable; runs inside the train step).
 
     `sharding` (e.g. NamedSharding(mesh, P("data"))) splits the batch axis over devices before
@@ -386,7 +386,7 @@ def sample(key, dev_ds, batch_size, chunk, n_obs=2, sharding=None) -> dict:
     Returns {"obs": {"pose": (B, n_obs, 26), "state": (B, n_obs, S), ["images": (B, n_obs, 3,
     H, 2W, 3) uint8]}, "action": (B, k, 26), "is_pad": (B, k) bool}.
     """
-    idx = sample_indices(key, dev_ds, batch_size, chunk, n_obs)
+    idx = sample_indices(key, dev_ds, batch_size, chunk, n_obs, span)
     if sharding is not None:
         idx = jax.lax.with_sharding_constraint(idx, sharding)
     obs_idx, act_idx, is_pad = idx

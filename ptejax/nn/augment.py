@@ -20,12 +20,15 @@ def shift_view(img, dy, dx, pad):
     return jax.lax.dynamic_slice(padded, start, img.shape)
 
 
-def random_shift(key, images, pad: int):
-    """uint8 (B, n_obs, 3, H, 2W, 3) stereo images, each (sample, camera) shifted at random; pad 0: as is."""
+def random_shift(key, images, pad: int, limit=None):
+    """uint8 (B, n_obs, 3, H, 2W, 3) stereo images, each (sample, camera) shifted at random; pad 0: as is.
+
+    limit: shifts in [-limit, limit] instead of [-pad, pad] (may be traced, <= pad): the same images as pad = limit."""
     if pad == 0:
         return images
     b, t, cams, h, w2, c = images.shape
-    shifts = jax.random.randint(key, (b, cams, 2), -pad, pad + 1)  # (B, cams, [dy, dx])
+    limit = pad if limit is None else limit
+    shifts = jax.random.randint(key, (b, cams, 2), -limit, limit + 1)  # (B, cams, [dy, dx])
     eyes = images.reshape(b, t, cams, h, 2, w2 // 2, c).transpose(0, 2, 1, 4, 3, 5, 6)  # (B, cams, T, 2, H, W, C)
     one = lambda x, s: shift_view(x, s[0], s[1], pad)  # x (T, 2, H, W, C): one camera of one sample
     out = jax.vmap(jax.vmap(one))(eyes, shifts)

@@ -107,8 +107,8 @@ def group_norm(p, x, groups, eps=1e-5):
 
 @jax.named_scope("dropout")
 def dropout(key, x, rate, train):
-    """Inverted dropout; identity unless training."""
-    if not train or rate == 0.0:
+    """Inverted dropout; identity unless training (a traced rate always draws the mask)."""
+    if not train or (isinstance(rate, (int, float)) and rate == 0.0):
         return x
     keep = jax.random.bernoulli(key, 1.0 - rate, x.shape)
     return jnp.where(keep, x / (1.0 - rate), jnp.zeros((), x.dtype))

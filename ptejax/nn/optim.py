@@ -75,17 +75,18 @@ class OptState(NamedTuple):
     nu: Any
 
 
-def warmup_cosine(step, cfg: AdamWConfig):
-    """Learning rate at `step` (0-based): linear warmup, then cosine decay to min_lr_ratio * lr."""
+def warmup_cosine(step, cfg: AdamWConfig, lr=None):
+    """Learning rate at `step` (0-based): linear warmup, then cosine decay to min_lr_ratio * lr (lr: cfg's, or traced)."""
+    lr = cfg.lr if lr is None else lr
     step = jnp.asarray(step, jnp.float32)
     warm = jnp.minimum(1.0, (step + 1.0) / max(cfg.warmup_steps, 1))
     if cfg.total_steps <= 0:
-        return cfg.lr * warm
+        return lr * warm
     span = max(cfg.total_steps - cfg.warmup_steps, 1)
     progress = jnp.clip((step - cfg.warmup_steps) / span, 0.0, 1.0)
     cosine = 0.5 * (1.0 + jnp.cos(math.pi * progress))
     decay = cfg.min_lr_ratio + (1.0 - cfg.min_lr_ratio) * cosine
-    return cfg.lr * jnp.where(step < cfg.warmup_steps, warm, decay)
+    return lr * jnp.where(step < cfg.warmup_steps, warm, decay)
 
 
 def schedule(cfg: AdamWConfig):

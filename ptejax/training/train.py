@@ -114,27 +114,44 @@ def replicated(mesh) -> NamedSharding:
     return NamedSharding(mesh, P())
 
 
-def train_step(state, dev_ds, key, cfg, ocfg, batch_size, mesh, aug_shift=0):
-    """Sample a batch on device, (augment it,) take one AdamW step. Returns (state, metrics)."""
+def run_keys(seed: int) -> tuple:
+    """(init key, train key) of the run with this seed."""
+    return tuple(jax.random.split(keys.stream("train", seed)))  # the run's own namespace (util/keys.py)
+
+
+HYPER = ("lr", "kl_weight", "dropout", "shift", "span")  # what `hyper` may override (training/replicas.py)
+
+
+def train_step(state, dev_ds, key, cfg, ocfg, batch_size, mesh, aug_shift=0, hyper=None):
+    """Sample a batch on device, (augment it,) take one AdamW step. Returns (state, metrics).
+
+    hyper: traced values of some of HYPER overriding the configs' (shift: the augmentation's, <= aug_shift;
+    span: the (lo, hi) flat steps sampled), so one compiled step serves runs that differ in them. mesh None:
+    the batch is not constrained to a "data" axis (replicas sharded over the devices instead)."""
+    hyper = hyper or {}
+    if "kl_weight" in hyper or "dropout" in hyper:
+        cfg = dataclasses.replace(cfg, **{k: hyper[k] for k in ("kl_weight", "dropout") if k in hyper})
     k_batch, k_model = jax.random.split(key)
     batch = datasets.sample(k_batch, dev_ds, batch_size, cfg.chunk, cfg.n_obs,
-                        sharding=NamedSharding(mesh, P("data")))  # (B, ...) split over devices
+                        sharding=None if mesh is None else NamedSharding(mesh, P("data")),  # (B, ...) split over devices
+                        span=hyper.get("span"))
     if aug_shift and cfg.use_images:
-        images = augment.random_shift(jax.random.fold_in(key, 2), batch["obs"]["images"], aug_shift)
+        images = augment.random_shift(jax.random.fold_in(key, 2), batch["obs"]["images"], aug_shift,
+                                      hyper.get("shift"))
         batch = {**batch, "obs": {**batch["obs"], "images": images}}
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
     (_, metrics), grads = grad_fn(state.params, cfg, batch, k_model)
-    params, opt = optim.update(grads, state.opt, state.params, ocfg)
-    metrics = {**metrics, "grad_norm": optim.global_norm(grads),
-               "lr": optim.warmup_cosine(state.opt.step, ocfg)}
+    lr = optim.warmup_cosine(state.opt.step, ocfg, hyper.get("lr"))
+    params, opt = optim.update(grads, state.opt, state.params, ocfg, lr=lr)
+    metrics = {**metrics, "grad_norm": optim.global_norm(grads), "lr": lr}
     return TrainState(params, opt), metrics
 
 
-def train_steps(state, dev_ds, train_key, cfg, ocfg, batch_size, mesh, n, aug_shift=0):
+def train_steps(state, dev_ds, train_key, cfg, ocfg, batch_size, mesh, n, aug_shift=0, hyper=None):
     """n train steps as one lax.scan, step s keyed by fold_in(train_key, s). Returns (state, metrics (n,))."""
     def body(state, _):
         key = jax.random.fold_in(train_key, state.opt.step)
-        return train_step(state, dev_ds, key, cfg, ocfg, batch_size, mesh, aug_shift)
+        return train_step(state, dev_ds, key, cfg, ocfg, batch_size, mesh, aug_shift, hyper)
     return jax.lax.scan(body, state, None, length=n)
 
 
@@ -296,7 +313,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
         raise ValueError(f"stop_at={stop_at}: expected a positive multiple of steps_per_call={n}")
     if cfg.use_images and 2 * tcfg.aug_shift >= min(cfg.image_hw):
         raise ValueError(f"aug_shift={tcfg.aug_shift}: must be below half the image size {cfg.image_hw}")
-    k_init, k_train = jax.random.split(keys.stream("train", tcfg.seed))  # the run's own namespace (util/keys.py)
+    k_init, k_train = run_keys(tcfg.seed)
     warm, ds = start_params(k_init, cfg, ds, init_from, init_backbone, log)
     state = start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log, warm, overwrite)
     state = distributed.put_lanes(state, replicated(mesh))

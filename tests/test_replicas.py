@@ -1,0 +1,168 @@
+"""K policies in one vmapped program: each replica is the single run of its seed and lr, resumes bit-exactly,
+samples only its episodes; bad input is refused in one line.
+
+The replica runs share one compiled K = 2 step (tiny preset, state only); the two single runs compile one
+step each (their lrs differ, and the lr of a single run is static).
+"""
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from ptejax.util import runlog
+from ptejax.nn import augment, optim
+from ptejax.data import datasets
+from ptejax.policies import act, saved
+from ptejax.training import replicas, train
+
+CFG = act.preset("tiny", state_dim=7, use_images=False)
+OCFG = optim.AdamWConfig(lr=2e-3, warmup_steps=2, total_steps=8)
+TCFG = train.TrainConfig(steps=8, batch=8, log_every=4, ckpt_every=4)
+REPS = [replicas.Replica(seed=0, lr=2e-3), replicas.Replica(seed=1, lr=1e-3)]
+QUIET = dict(progress=False, log=lambda *_: None)
+
+
+@pytest.fixture(scope="module")
+def ds():
+    """Six short synthetic episodes (state only)."""
+    eps, lengths, seeds = datasets.synthetic(6, t_max=40, state_dim=7)
+    return datasets.from_episodes(eps, lengths, seeds)
+
+
+def fit_replicas(ds, root, **kw):
+    """replicas.fit of REPS into root/r0, root/r1."""
+    return replicas.fit(ds, CFG, OCFG, TCFG, REPS, [root / "r0", root / "r1"], **QUIET, **kw)
+
+
+@pytest.fixture(scope="module")
+def runs(ds, tmp_path_factory):
+    """(root, stacked replica state, [single run states]): the replicas and the two single runs they stand for."""
+    root = tmp_path_factory.mktemp("replicas")
+    state = fit_replicas(ds, root)
+    singles = [train.fit(ds, CFG, dataclasses.replace(OCFG, lr=r.lr), dataclasses.replace(TCFG, seed=r.seed),
+                         root / f"single{i}", **QUIET) for i, r in enumerate(REPS)]
+    return root, jax.device_get(state), [jax.device_get(s) for s in singles]
+
+
+def zero_grad(path) -> bool:
+    """Attention key biases: their true gradient is 0 (softmax ignores a shift shared by all keys), so Adam moves
+    them by ~lr * sign(rounding noise) and they are compared only for size."""
+    return "['k']['b']" in jax.tree_util.keystr(path)
+
+
+@pytest.mark.slow
+def test_replicas_are_the_single_runs(runs):
+    root, state, singles = runs
+    for r, single in enumerate(singles):
+        mine = replicas.unstack(state, r)
+        # the same run: configs, normalisation and dataset identity, as train.fit writes them
+        assert json.loads((root / f"r{r}" / "config.json").read_text()) == \
+            json.loads((root / f"single{r}" / "config.json").read_text())
+        a, b = (runlog.read_rows(root / d / "loss.csv") for d in (f"r{r}", f"single{r}"))
+        assert [x["step"] for x in a] == list(range(1, 9))
+        assert a[0]["loss"] == b[0]["loss"] and a[0]["lr"] == b[0]["lr"]  # step 1: same params, same batch: exact
+        for name in ("loss", "l1", "kl", "grad_norm", "lr"):
+            np.testing.assert_allclose([x[name] for x in a], [x[name] for x in b], rtol=2e-5, atol=1e-7, err_msg=name)
+        assert int(mine.opt.step) == int(single.opt.step) == 8
+        for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(single.params), jax.tree.leaves(mine.params)):
+            if zero_grad(path):
+                assert np.abs(np.asarray(y)).max() < 8 * 2 * REPS[r].lr
+            else:
+                np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-3, atol=1e-5,
+                                           err_msg=jax.tree_util.keystr(path))
+        # each replica's checkpoint is an ordinary one: its params load as a policy
+        params, cfg, _ = saved.load(root / f"r{r}")
+        assert cfg == CFG and all(np.array_equal(p, q) for p, q in zip(jax.tree.leaves(params),
+                                                                       jax.tree.leaves(mine.params)))
+    # the replicas really differ (seed and lr), and the lrs logged are each replica's own
+    assert not np.array_equal(replicas.unstack(state, 0).params["head"]["w"], replicas.unstack(state, 1).params["head"]["w"])
+    lrs = [runlog.read_rows(root / f"r{r}" / "loss.csv")[-1]["lr"] for r in range(2)]
+    assert lrs[0] == pytest.approx(2 * lrs[1])
+
+
+@pytest.mark.slow
+def test_replicas_resume_bit_exactly(runs, ds, tmp_path):
+    root, state, _ = runs
+    fit_replicas(ds, tmp_path, stop_at=4)  # killed after the step-4 checkpoint
+    with pytest.raises(FileExistsError, match="already holds a run"):
+        fit_replicas(ds, tmp_path)
+    resumed = jax.device_get(fit_replicas(ds, tmp_path, resume=True))
+    for x, y in zip(jax.tree.leaves(state), jax.tree.leaves(resumed)):
+        assert np.array_equal(np.asarray(x), np.asarray(y))
+    for r in range(2):
+        a, b = (runlog.read_rows(d / f"r{r}" / "loss.csv") for d in (root, tmp_path))
+        assert [(x["step"], x["loss"], x["grad_norm"]) for x in a] == [(x["step"], x["loss"], x["grad_norm"]) for x in b]
+    # another lr for replica 1 is another run: refused, naming the field
+    other = [REPS[0], dataclasses.replace(REPS[1], lr=5e-4)]
+    with pytest.raises(Exception, match="cannot resume.*lr"):
+        replicas.fit(ds, CFG, OCFG, TCFG, other, [tmp_path / "r0", tmp_path / "r1"], resume=True, **QUIET)
+    # and another episode range too
+    sub = [REPS[0], dataclasses.replace(REPS[1], episodes=(0, 3))]
+    with pytest.raises(Exception, match="cannot resume.*episodes"):
+        replicas.fit(ds, CFG, OCFG, TCFG, sub, [tmp_path / "r0", tmp_path / "r1"], resume=True, **QUIET)
+
+
+def test_a_replica_samples_only_its_episodes(ds):
+    lo, hi = replicas.span(ds, (2, 4))
+    assert (lo, hi) == (int(ds.starts[2]), int(ds.starts[3] + ds.lengths[3]))
+    assert replicas.span(ds, None) == (0, int(ds.lengths.sum()))
+    dev = datasets.to_device(ds)
+    draw = jax.jit(lambda key, span: datasets.sample_indices(key, dev, 512, 5, 2, span))
+    obs, act_idx, _ = draw(jax.random.PRNGKey(0), np.array([lo, hi], np.int32))
+    assert obs.min() >= lo and act_idx.max() < hi and obs.max() >= hi - 5  # within, and spread over the range
+    whole = datasets.sample_indices(jax.random.PRNGKey(0), dev, 512, 5, 2)
+    traced = draw(jax.random.PRNGKey(0), np.array([0, int(ds.lengths.sum())], np.int32))
+    assert all(np.array_equal(x, y) for x, y in zip(whole, traced))  # a traced whole range: the same draws
+    with pytest.raises(ValueError, match="episodes 4:7: the dataset has 6 episodes"):
+        replicas.span(ds, (4, 7))
+
+
+def test_traced_augmentation_strength_is_the_static_one():
+    images = np.random.default_rng(0).integers(0, 255, (3, 2, 3, 8, 16, 3), dtype=np.uint8)
+    key = jax.random.PRNGKey(3)
+    for s in (0, 1, 2):
+        want = augment.random_shift(key, images, s) if s else augment.random_shift(key, images, 1, 0)
+        got = jax.jit(lambda k, lim: augment.random_shift(k, images, 3, lim))(key, np.int32(s))
+        assert np.array_equal(np.asarray(got), np.asarray(want)), s
+    assert np.array_equal(np.asarray(augment.random_shift(key, images, 1, 0)), images)  # limit 0: as is
+
+
+def test_bad_replica_values_are_refused(ds, tmp_path):
+    with pytest.raises(ValueError, match="replicas=0: expected at least 1"):
+        replicas.fit(ds, CFG, OCFG, TCFG, [], [], **QUIET)
+    with pytest.raises(ValueError, match="1 output folders for 2 replicas"):
+        replicas.fit(ds, CFG, OCFG, TCFG, REPS, [tmp_path / "a"], **QUIET)
+    with pytest.raises(ValueError, match="2 output folders for 2 replicas: expected 2 distinct"):
+        replicas.fit(ds, CFG, OCFG, TCFG, REPS, [tmp_path / "a", tmp_path / "a"], **QUIET)
+    with pytest.raises(ValueError, match=r"dropout=1.0: expected a number in \[0, 1\)"):
+        replicas.Replica(dropout=1.0)
+    with pytest.raises(ValueError, match="kl_weight=-1.0"):
+        replicas.Replica(kl_weight=-1.0)
+    with pytest.raises(ValueError, match=r"episodes=\(3, 3\)"):
+        replicas.Replica(episodes=(3, 3))
+    with pytest.raises(ValueError, match="lr=-0.001"):
+        replicas.run_configs(OCFG, TCFG, replicas.Replica(lr=-1e-3))
+
+
+@pytest.mark.parametrize("flags, match", [
+    (["--replicas", "0"], "argument --replicas: invalid int value: .0. .allowed: an integer >= 1."),
+    (["--replicas", "3", "--vary", "lr=1e-4,2e-4"], "--vary lr=1e-4,2e-4: 2 value.s. for --replicas 3; expected 3"),
+    (["--replicas", "2", "--vary", "momentum=1,2"], "--vary 'momentum=1,2': expected NAME=V1,...,V2 with NAME one of"),
+    (["--replicas", "2", "--vary", "seed=0,x"], "--vary seed=0,x: expected 2 values of type int"),
+    (["--replicas", "2", "--vary", "lr=1e-4,-1"], "lr=-1.0: expected a finite number > 0"),
+    (["--vary", "lr=1e-4"], "--vary lr=1e-4: needs --replicas K"),
+])
+def test_cli_refuses_bad_replica_flags_in_one_line(flags, match, tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location("train_act", Path(__file__).parents[1] / "experiments" / "train_act.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    with pytest.raises(SystemExit) as e:
+        script.main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "out"), *flags])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) >= 1
+    import re
+    assert re.search(match, err[-1]), err[-1]
