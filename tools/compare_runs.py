@@ -36,7 +36,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     labels = args.labels or args.runs
     if len(labels) != len(args.runs):
-        raise SystemExit(f"--labels: {len(labels)} labels for {len(args.runs)} runs")
+        p.error(f"--labels: {len(labels)} labels for {len(args.runs)} runs")
     runlog.plot_runs(dict(zip(labels, args.runs)), args.out)
     ends = [runlog.train_time(runlog.read_rows(f"{r}/loss.csv"), runlog.read_rows(f"{r}/eval.csv"))[0][-1]
             for r in args.runs]

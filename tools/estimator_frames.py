@@ -49,7 +49,7 @@ def main():
     ds = datasets.load(args.data, keys=["images", "state", "pose"])
     state, pose = ds.arrays["state"], ds.arrays["pose"]
     if state.shape[1] != cfg.state_dim:
-        raise SystemExit(f"--data {args.data}: states of {state.shape[1]} values, the estimator reads {cfg.state_dim}")
+        raise ValueError(f"--data {args.data}: states of {state.shape[1]} values, the estimator reads {cfg.state_dim}")
     pred = estimator.predict(params, cfg, norm, ds.arrays["images"])
     keep = estimator.on_table(state, n)  # (N,)
     blocks = lambda s: s[:, :n * env.BLOCK_FEATURES].reshape(len(s), n, env.BLOCK_FEATURES)[..., :3]

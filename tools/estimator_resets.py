@@ -98,9 +98,9 @@ def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     args = parse()
     if (args.estimator is None) == (args.fit is None):
-        raise SystemExit(f"--estimator {args.estimator} / --fit {args.fit}: give exactly one")
+        raise ValueError(f"--estimator {args.estimator} / --fit {args.fit}: give exactly one")
     if args.init_from and args.fit is None:
-        raise SystemExit(f"--init-from {args.init_from}: only with --fit")
+        raise ValueError(f"--init-from {args.init_from}: only with --fit")
     if args.init_from:  # the image layout is the saved estimator's
         _, icfg, _, _ = estimator.load(args.init_from)
         args.task = next(name for name, k in env.TASKS.items() if k == (icfg.state_dim - 2) // env.BLOCK_FEATURES)
