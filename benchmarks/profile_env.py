@@ -58,9 +58,9 @@ def main():
     p.add_argument("--steps", type=cli.int_at_least(1), default=50, help="control steps from reset (the trace grows with it)")
     p.add_argument("--task", default="single", choices=sorted(env.TASKS))
     p.add_argument("--max-geom-pairs", type=cli.count_arg, default="auto",
-                   help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (envconfig.BROADPHASE_PAIRS)")
+                   help="MJX broadphase: collide the k nearest contact pairs, 'all', or 'auto' (the task's Task.geom_pairs)")
     p.add_argument("--max-contact-points", type=cli.count_arg, default="auto",
-                   help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (envconfig.CONTACT_POINTS)")
+                   help="MJX keeps the n deepest contacts: an int, 'all' (the scene's 64) or 'auto' (the task's Task.contact_points)")
     p.add_argument("--unroll", type=cli.int_at_least(1), default=1, help="substep scan unroll (EnvConfig.substep_unroll)")
     p.add_argument("--iterations", type=cli.int_at_least(1), default=None, help="Newton iterations (default: the scene's 5)")
     p.add_argument("--ls-iterations", type=cli.int_at_least(1), default=None, help="line-search iterations (default: the scene's 3)")

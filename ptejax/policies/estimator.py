@@ -79,9 +79,7 @@ def canonical(state: np.ndarray, n_blocks: int) -> np.ndarray:
     For data of randomly numbered blocks (env block_order "random"): the cameras cannot tell two blocks of
     one colour apart, so such an estimator reads them in this order. The order changes as blocks move, so a
     state policy that sorts in index order loses its block mid-episode; data of visually numbered blocks
-    keeps the env's numbering instead (label_order)."""
-    if n_blocks == 1:
-        return state
+    keeps the env's numbering instead (label_order). One block has one order: it comes back as it was."""
     nb = n_blocks * env.BLOCK_FEATURES
     blocks = state[:, :nb].reshape(len(state), n_blocks, env.BLOCK_FEATURES)
     order = np.argsort(starts.visual_key(blocks[..., 5], blocks[..., 0], blocks[..., 1]), axis=1, kind="stable")

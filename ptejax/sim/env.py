@@ -1,6 +1,7 @@
 """The bimanual block-sorting environment: functional, unbatched, MJX physics.
 
-`world = make(EnvConfig(...))`, `state = reset(world, key)`, `state = step(world, state, action)`;
+`world = make(EnvConfig(task="four", ...))` (or `make("four")`), `state = reset(world, key)`,
+`state = step(world, state, action)`;
 `jax.vmap` over keys / states for batches. Control runs at `ctrl_hz`; physics substeps
 and the pose controller (ptejax.sim.control) run inside `step`.
 """
@@ -17,7 +18,7 @@ import mujoco
 import numpy as np
 from ptejax.util.quiet import mjx
 
-from ptejax.sim import control, scene, starts
+from ptejax.sim import control, scene, tasks
 from ptejax.sim.control import ACTION_DIM, ACTION_LAYOUT, ControlConfig  # noqa: F401  (re-exported)
 from ptejax.sim.envconfig import BLOCK_FEATURES, CONDITIONS, TASKS, EnvConfig  # noqa: F401  (re-exported)
 from ptejax.sim.judge import block_poses, grip_measured, update_metrics
@@ -103,9 +104,14 @@ def _home_qpos(model: mujoco.MjModel, idx: scene.Index, height: float) -> np.nda
 
 
 @functools.lru_cache(maxsize=None)
-def make(cfg: EnvConfig = EnvConfig()) -> World:
-    """Compile the scene for cfg.task and put it on the device."""
-    model = scene.build(cfg.n_blocks, max_geom_pairs=cfg.geom_pairs, max_contact_points=cfg.contact_points)
+def make(cfg: EnvConfig | str = EnvConfig()) -> World:
+    """Compile the scene of cfg.task (its blocks) and put it on the device; a task's name: its default EnvConfig."""
+    if isinstance(cfg, str):
+        return make(EnvConfig(task=cfg))
+    if not isinstance(cfg, EnvConfig):
+        raise ValueError(f"cfg={cfg!r}: allowed an EnvConfig or a task's name in {tasks.names()}")
+    model = scene.build(cfg.n_blocks, tasks.get(cfg.task).block_shapes, max_geom_pairs=cfg.geom_pairs,
+                        max_contact_points=cfg.contact_points)
     if cfg.solver_iterations is not None:
         model.opt.iterations = cfg.solver_iterations
     if cfg.ls_iterations is not None:
@@ -121,12 +127,12 @@ def make(cfg: EnvConfig = EnvConfig()) -> World:
 
 # ----------------------------------------------------------------------------- reset
 
-def _block_qpos(qpos: jax.Array, idx: scene.Index, xy: jax.Array, yaw: jax.Array) -> jax.Array:
-    """Write block poses (resting on the table) into qpos."""
-    half_z = scene.TWO_STUD.half[2]
+def _block_qpos(qpos: jax.Array, idx: scene.Index, shapes: tuple[scene.BlockShape, ...], xy: jax.Array,
+                yaw: jax.Array) -> jax.Array:
+    """Write block poses (resting on the table, each by its shape's half height) into qpos."""
     for i, adr in enumerate(idx.block_qpos):
         quat = jnp.array([jnp.cos(yaw[i] / 2), 0.0, 0.0, jnp.sin(yaw[i] / 2)])
-        qpos = qpos.at[adr:adr + 7].set(jnp.concatenate([xy[i], jnp.array([half_z + 1e-4]), quat]))
+        qpos = qpos.at[adr:adr + 7].set(jnp.concatenate([xy[i], jnp.array([shapes[i].half[2] + 1e-4]), quat]))
     return qpos
 
 
@@ -157,11 +163,9 @@ def reset(world: World, key: jax.Array, condition: Any = None) -> State:
     kcond, kblocks = jax.random.split(key)
     condition = jax.random.randint(kcond, (), 0, 4) if condition is None else check_condition(condition)
     swapped, lights_off = (condition % 2) == 1, condition >= 2
-    if world.cfg.task == "single":
-        color, xy, yaw = starts.single(kblocks, swapped)
-    else:
-        color, xy, yaw = starts.four(kblocks, world.cfg.block_order)
-    qpos = _block_qpos(world.home_qpos, world.idx, xy, yaw)
+    task = tasks.get(world.cfg.task)
+    color, xy, yaw = task.start(kblocks, swapped, world.cfg.block_order)
+    qpos = _block_qpos(world.home_qpos, world.idx, task.block_shapes, xy, yaw)
     data = mjx.make_data(world.model).replace(qpos=qpos)
     data = mjx.forward(world.model, data)
     arm_q = jnp.stack([qpos[jnp.array(a)] for a in world.idx.arm_qpos])  # (2, 6)

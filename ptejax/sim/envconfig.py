@@ -1,4 +1,4 @@
-"""The environment's static settings: the tasks, the reset conditions and EnvConfig (validated, hashable)."""
+"""The environment's static settings: the reset conditions and EnvConfig (validated, hashable), which names its task."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,16 +9,8 @@ import numpy as np
 from ptejax.sim import starts, tasks
 from ptejax.sim.control import ControlConfig
 
-TASKS = {"single": 1, "four": 4}
+TASKS = tasks.BlockCounts()  # name -> blocks of every registered task (ptejax.sim.tasks), live
 CONDITIONS = ("basic", "swapped", "lights_off", "both")
-# Contact pairs MJX collides per step, the nearest by bounding sphere (None: all). A single block has
-# at most 7 pairs with overlapping spheres in any reachable configuration (in a box corner, held: table,
-# 4 walls, 2 fingers; the far arm cannot reach that box), so 8 of its 13 pairs are exact. Four blocks
-# can crowd more than any small k into a box, so they collide all 58.
-BROADPHASE_PAIRS = {"single": 8, "four": None}
-# Contacts MJX keeps, the deepest (None: the scene's 64). A held single block in a box corner touches
-# at most 20 (table 4, two walls 4 each, two finger pads 4 each), so 20 of its 32 slots are exact.
-CONTACT_POINTS = {"single": 20, "four": None}
 
 
 def _is_real(v) -> bool:
@@ -26,31 +18,30 @@ def _is_real(v) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
-BLOCK_FEATURES = 6  # per block in obs["state"]: pos (3), cos 2yaw, sin 2yaw, is_blue
+BLOCK_FEATURES = tasks.BLOCK_FEATURES  # per block in obs["state"]: pos (3), cos 2yaw, sin 2yaw, is_blue
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Static environment settings (hashable; static under jit)."""
 
-    task: str = "single"
+    task: str = "single"  # a registered task's name (tasks.get, tasks.names)
     ctrl_hz: float = 20.0
-    max_seconds: float | None = None  # None: 15 s for single, 75 s for four
+    max_seconds: float | None = None  # None: the task's (15 s for single, 75 s for four)
     image_hw: tuple[int, int] | None = None  # per-eye (H, W) of obs["images"]; None: state only
     image_supersample: int = 1  # rays per pixel side, averaged (render.RenderConfig.supersample)
     control: ControlConfig = ControlConfig()
     home_height: float = 0.20  # TCP height of the rest pose (m)
     solver_iterations: int | None = None  # None: the scene's 5 Newton iterations (fewer lose grasps)
     ls_iterations: int | None = None  # None: the scene's 3 line-search steps (converged; 2 lose grasps)
-    max_geom_pairs: int | str | None = "auto"  # MJX broadphase: the k nearest pairs; "auto": BROADPHASE_PAIRS
-    max_contact_points: int | str | None = "auto"  # MJX keeps the n deepest; "auto": CONTACT_POINTS, None: 64
+    max_geom_pairs: int | str | None = "auto"  # MJX broadphase: the k nearest pairs; "auto": the task's
+    max_contact_points: int | str | None = "auto"  # MJX keeps the n deepest; "auto": the task's, None: 64
     substep_unroll: int = 1  # unroll of the substep scan: the same physics, a different GPU program
     rules: tasks.Rules = tasks.Rules()  # thresholds of the task's rules (held, sorted, placed, ...)
     block_order: str = "visual"  # four blocks numbered as a person would sort them (starts.visual_key), or "random"
 
     def __post_init__(self):
-        if self.task not in TASKS:
-            raise ValueError(f"task={self.task!r}: allowed {sorted(TASKS)}")
+        tasks.get(self.task)  # a registered name, else one line naming the registered ones
         if not (_is_real(self.ctrl_hz) and 1.0 <= self.ctrl_hz <= 200.0):
             raise ValueError(f"ctrl_hz={self.ctrl_hz!r}: allowed a float in [1, 200]")
         sub = 1.0 / (self.ctrl_hz * 0.005)
@@ -87,17 +78,17 @@ class EnvConfig:
 
     @property
     def n_blocks(self) -> int:
-        return TASKS[self.task]
+        return tasks.get(self.task).n_blocks
 
     @property
     def geom_pairs(self) -> int | None:
         """Contact pairs collided per step (None: all)."""
-        return BROADPHASE_PAIRS[self.task] if self.max_geom_pairs == "auto" else self.max_geom_pairs
+        return tasks.get(self.task).geom_pairs if self.max_geom_pairs == "auto" else self.max_geom_pairs
 
     @property
     def contact_points(self) -> int | None:
         """Contacts kept per step, the deepest (None: the scene's 64)."""
-        return CONTACT_POINTS[self.task] if self.max_contact_points == "auto" else self.max_contact_points
+        return tasks.get(self.task).contact_points if self.max_contact_points == "auto" else self.max_contact_points
 
     @property
     def ctrl_dt(self) -> float:
@@ -109,9 +100,9 @@ class EnvConfig:
 
     @property
     def max_steps(self) -> int:
-        secs = self.max_seconds or (15.0 if self.task == "single" else 75.0)
+        secs = self.max_seconds or tasks.get(self.task).max_seconds
         return int(round(secs * self.ctrl_hz))
 
     @property
     def state_dim(self) -> int:
-        return BLOCK_FEATURES * self.n_blocks + 2
+        return tasks.get(self.task).state_dim

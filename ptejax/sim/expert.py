@@ -44,7 +44,8 @@ Z_PLACE = Z_GRASP + 0.003  # set a block down 3 mm above its support, then open:
 Z_NEAR = 0.035  # the last few cm above a grasp or a placement are flown at slow_speed
 BOX_SLOT = 0.04  # two blocks sharing a box stand side by side at +-BOX_SLOT (x), never stacked
 GRASP, RELEASE = 1, 2  # segments that end at a grasp point (fingers close next) or a placement (they open next)
-DEMONSTRATORS = ("teleop", "classic")
+DEMONSTRATORS = tasks.DEMONSTRATORS  # teleop, classic
+NO_DWELLS = dict(grasp_dwell=0.0, release_dwell=0.0, dwell_sigma=0.0)  # the classic demonstrator's
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,25 +109,26 @@ class ExpertConfig:
     @staticmethod
     def classic(task: str = "single") -> "ExpertConfig":
         """The earlier demonstrator, no dwells: one block 7.2 s (Table 1, f = 0: 7.27 s); four blocks 33.9 s (34 s)."""
-        still = dict(grasp_dwell=0.0, release_dwell=0.0, dwell_sigma=0.0)
-        if task == "single":
-            return ExpertConfig(speed=0.16, **still)
-        return ExpertConfig(speed=0.3, slow_speed=0.15, yaw_speed=1.5, dwell=0.08, grip_time=0.35, **still)
+        return ExpertConfig(**{**task_fields(task, "classic"), **NO_DWELLS})
 
     @staticmethod
     def for_task(task: str, demonstrator: str = "teleop", **overrides) -> "ExpertConfig":
-        """The demonstrator per task, teleoperator-like or classic (same mean task times), with field overrides."""
-        if task not in env.TASKS:
-            raise ValueError(f"task={task!r}: allowed {sorted(env.TASKS)}")
+        """The demonstrator per task (its Task.expert), teleoperator-like or classic (same mean task times), with
+        field overrides."""
         if demonstrator not in DEMONSTRATORS:
             raise ValueError(f"demonstrator={demonstrator!r}: allowed {DEMONSTRATORS}")
-        if demonstrator == "classic":
-            base = ExpertConfig.classic(task)
-        elif task == "single":
-            base = ExpertConfig()
-        else:
-            base = ExpertConfig(speed=0.38, slow_speed=0.15, yaw_speed=1.5, dwell=0.08, grip_time=0.35)
+        base = ExpertConfig.classic(task) if demonstrator == "classic" else ExpertConfig(**task_fields(task, "teleop"))
         return dataclasses.replace(base, **overrides)
+
+
+def task_fields(task: str, demonstrator: str) -> dict:
+    """The ExpertConfig fields a task sets for a demonstrator (its Task.expert), checked to be fields."""
+    fields = dict(tasks.get(task).expert.get(demonstrator, {}))
+    known = [f.name for f in dataclasses.fields(ExpertConfig)]
+    if not set(fields) <= set(known):
+        raise ValueError(f"task {task!r} expert[{demonstrator!r}] fields {sorted(set(fields) - set(known))}: "
+                         f"allowed ExpertConfig's {known}")
+    return fields
 
 
 FLAGS = (("grasp_pause", "s", "fixed extra wait at the grasp point before closing"),

@@ -1,5 +1,5 @@
 """What the simulation state says about the task: block poses and speeds, which gripper holds a block, and
-the episode's latched outcome (sorted, wrong box, dropped, success, placed) by the rules in ptejax/sim/tasks.py."""
+the episode's latched outcome (sorted, wrong box, dropped, success, placed) by the rules in ptejax/sim/tasks (rules.py, and each task's success rule)."""
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -67,7 +67,8 @@ def update_metrics(world: World, state: State) -> State:
     (while the arms go home), but not after a failure, a physics error or the time limit.
     """
     srt, wrong, dropped = block_status(world, state)
-    success, done_now, failure = tasks.outcome(srt, wrong, dropped, state.t >= world.cfg.max_steps, state.sim_error)
+    success, done_now, failure = tasks.get(world.cfg.task).outcome(srt, wrong, dropped, state.t >= world.cfg.max_steps,
+                                                                   state.sim_error)  # the task's success rule
     keep = state.done  # outcome frozen at the first done
     pick = lambda old, new: jnp.where(keep, old, new)
     release_ok, still, placed_now = placement(world, state)

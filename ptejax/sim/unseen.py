@@ -2,7 +2,7 @@
 
 The paper (Sec. 4.5) put blue 4-stud and purple 2-stud blocks in front of its four-block policy, and
 green 3-stud and yellow-green odd-shaped ones; `OBJECTS` names each with the box the paper's policy
-chose. A single-block scene holds ONE object at a random four-block slot with a random yaw (`layouts`); a
+chose. A single-block scene holds ONE object where a task starts its blocks, with a random yaw (`layouts`); a
 four-block scene holds the object among three bricks of known colours (`among_bricks`).
 """
 from __future__ import annotations
@@ -56,22 +56,21 @@ def object_sys(cfg: env.EnvConfig, shape: scene.BlockShape, color: str) -> env.W
                                idx=idx)
 
 
-LAYOUTS = ("four", "single")
+def layout_names() -> tuple[str, ...]:
+    """The registered tasks that say where an unseen object starts in their layout (Task.object_xy)."""
+    return tuple(n for n in tasks.names() if tasks.get(n).object_xy is not None)
+
+
+LAYOUTS = layout_names()  # ("four", "single"), for command-line choices
 
 
 def layouts(key: jax.Array, n: int, half_z: float, layout: str = "four") -> tuple[jax.Array, jax.Array]:
-    """n starts with a random yaw: "four", a random four-block slot, jittered (starts.slot_xy); "single", where a
-    single block starts (starts.SINGLE_X, SINGLE_Y), on a random side (the colour is unknown)."""
-    if layout not in LAYOUTS:
-        raise ValueError(f"layout {layout!r}: allowed {list(LAYOUTS)}")
+    """n starts with a random yaw where the task `layout` starts its blocks (its Task.object_xy): "four", a random
+    four-block slot, jittered; "single", where a single block starts, on a random side (the colour is unknown)."""
+    if layout not in layout_names():
+        raise ValueError(f"layout {layout!r}: allowed {list(layout_names())}")
     ks, kj, kr = jax.random.split(key, 3)
-    if layout == "four":
-        xy = starts.slot_xy(kj, jax.random.randint(ks, (n,), 0, len(starts.FOUR_SLOTS)))  # (n, 2)
-    else:
-        side = jnp.where(jax.random.bernoulli(ks, shape=(n,)), 1.0, -1.0)
-        u = jax.random.uniform(kj, (n, 2))
-        lo, hi = jnp.array([starts.SINGLE_X[0], starts.SINGLE_Y[0]]), jnp.array([starts.SINGLE_X[1], starts.SINGLE_Y[1]])
-        xy = (lo + u * (hi - lo)) * jnp.stack([side, jnp.ones(n)], -1)  # (n, 2)
+    xy = tasks.get(layout).object_xy(ks, kj, n)  # (n, 2)
     pos = jnp.concatenate([xy, jnp.full((n, 1), half_z + 1e-4)], -1)[:, None]  # (n, 1, 3)
     return pos, jax.random.uniform(kr, (n, 1), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
 

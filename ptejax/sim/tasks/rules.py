@@ -1,4 +1,4 @@
-"""The block-sorting task's rules: pure functions of block poses and velocities and the grippers.
+"""The block-sorting tasks' shared rules: pure functions of block poses and velocities and the grippers.
 
 The env latches its outcome with them (judge.update_metrics) and the failure detectors
 (ptejax.sim.metrics) read the same ones, so in-a-box, held, resting, off the table and placed are
@@ -14,7 +14,8 @@ defined once, with one set of thresholds (`Rules`, carried by EnvConfig.rules):
               angular speed below still_spin) for place_dwell_s since it was let go
 
 An episode succeeds when every block is sorted at once and is placed when every block is placed
-at once. Failures have names (`FAILURE`); `FAILURES` lists them in index order for tables.
+at once (`outcome`, a task's default success rule). Failures have names (`FAILURE`); `FAILURES` lists them
+in index order for tables.
 """
 from __future__ import annotations
 
