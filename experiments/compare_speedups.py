@@ -23,7 +23,7 @@ from pathlib import Path
 
 import jax
 
-from ptejax.util import cli, cpu, io
+from ptejax.util import cli, cpu, determinism, io
 from ptejax.sim import control, env
 from ptejax.policies import fit, saved
 from ptejax.studies import speedups
@@ -165,6 +165,7 @@ def merge(p, runs: list[str], outdir: Path) -> None:
 
 def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
+    determinism.deterministic_gpu_ops()  # outcomes that do not depend on the batch (ptejax/util/determinism.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", default=str(DEFAULT_POLICY), help="the policy whose PTE f = 0 is the reference")
     p.add_argument("--preset", default="gpu", choices=sorted(PRESETS), help="the settings when --methods is not given")

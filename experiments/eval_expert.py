@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax.util import cli, cpu, io
+from ptejax.util import cli, cpu, determinism, io
 from ptejax.sim import env, expert, metrics
 from ptejax.closedloop import rollout, sweep
 
@@ -54,6 +54,7 @@ def merge(paths: list) -> list:
 
 def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
+    determinism.deterministic_gpu_ops()  # outcomes that do not depend on the batch (ptejax/util/determinism.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=cli.int_at_least(1), default=256, help="episodes per condition")
     p.add_argument("--batch", type=cli.int_at_least(1), default=None, help="episodes per jitted rollout (default: all at once)")

@@ -22,9 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ptejax.util import cli, cpu
+from ptejax.util import cli, cpu, determinism
 from ptejax.sim import env, expert, metrics, starts
-from ptejax.policies import fit, saved, track
+from ptejax.policies import fit, perceive, saved, track
 from ptejax.closedloop import rollout_metrics, sweep
 from ptejax.studies import four_block as fb
 
@@ -63,7 +63,7 @@ def parse():
                    help="how the blocks are numbered at reset (random: the order before 2026-12-22)")
     p.add_argument("--hold", type=cli.nonneg(), default=None, metavar="M",
                    help="a camera policy (state estimator + state policy): read each block whose estimate stays within M "
-                        "metres of its first one there (rollout.hold_still; 0: off; default: the policy's own, saved.hold)")
+                        "metres of its first one there (perceive.hold_still; 0: off; default: the policy's own, saved.hold)")
     p.add_argument("--track", action="store_true",
                    help="a camera policy: read each block where its estimator first saw it, or in the gripper holding it "
                         "(ptejax/policies/track.py; default: the policy's own, saved.tracking; --hold M turns it off)")
@@ -105,6 +105,7 @@ def sizes(args) -> tuple[list[int], int, int]:
 
 def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
+    determinism.deterministic_gpu_ops()  # outcomes that do not depend on the batch (ptejax/util/determinism.py)
     args = parse()
     if args.tables_from is not None:
         fb.retable(args.tables_from, Path(args.out))
@@ -117,9 +118,10 @@ def main():
     given = {"radius": args.track_radius, "reread": args.track_reread}
     tcfg = track.TrackConfig(**{k: v for k, v in given.items() if v is not None}) if args.track else "own"
     spec = saved.spec(args.policy, loaded[1], args.hold, tcfg)
-    args.hold, args.track = spec.hold, saved.reader(spec)["track"]  # recorded in the config as used
+    held, tracked = (spec.hold, spec.track) if isinstance(spec, perceive.Perceive) else (0.0, None)
+    args.hold, args.track = held, saved.reader(spec)["track"]  # recorded in the config as used
     out, wall, sys_ = fb.run_policy(loaded, fs, episodes, args.m, args.seed, batch, mcfg, args.seconds,
-                                   args.block_order, spec.hold, spec.track)
+                                   args.block_order, held, tracked)
     print(f"{len(out['f'])} policy episodes x {sys_.cfg.max_steps} steps in {wall:.0f} s incl. compile "
           f"on {jax.devices()[0].device_kind} x {len(jax.devices())}")
     demo, demo_out, demo_wall = None, None, 0.0

@@ -19,7 +19,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax.util import cli, cpu, distributed, io
+from ptejax.util import cli, cpu, determinism, distributed, io
 from ptejax.sim import env
 from ptejax.policies import fit, saved
 from ptejax.closedloop import evaluate, rollout, sweep
@@ -86,6 +86,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
+    determinism.deterministic_gpu_ops()  # outcomes that do not depend on the batch (ptejax/util/determinism.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", default=str(DEFAULT_POLICY), help="checkpoint folder (default: the shipped camera policy; assets/policy: state-only)")
     p.add_argument("--f", type=cli.int_at_least(0), nargs="+", default=[0, 5, 10, 15, 20])

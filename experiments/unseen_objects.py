@@ -27,7 +27,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax.util import cli, cpu, io
+from ptejax.util import cli, cpu, determinism, io
 from ptejax.sim import env, metrics, unseen, scene, tasks
 from ptejax.pte import executor
 from ptejax.policies import fit, saved
@@ -201,6 +201,7 @@ def write(outdir: Path, args, results: dict, rows: list[dict], walls: dict) -> N
 
 def main():
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
+    determinism.deterministic_gpu_ops()  # outcomes that do not depend on the batch (ptejax/util/determinism.py)
     args = parse()
     fit.check_saved(args.policy, args.task)
     loaded = saved.load(args.policy)
