@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from ptejax.util.quiet import mjx
-
 from ptejax.sim import control, env, judge, scene, starts
 
 HOME_STEPS = 25  # 1.25 s: enough for a dropped block to settle
@@ -88,10 +87,15 @@ def test_wrong_action_shape_raises(single_sys, state0):
 
 @pytest.mark.slow
 def test_nan_action_is_sanitised_and_flagged(single_sys, env_step, state0):
+    """A NaN/inf action is replaced by the previous target: flagged, and the step is that target's (no blow-up)."""
     a = state0.target.at[3].set(jnp.nan).at[20].set(jnp.inf)
     s = env_step(single_sys, state0, a)
-    assert bool(s.bad_action)
-    assert np.all(np.isfinite(np.asarray(s.data.qpos))) and np.all(np.isfinite(np.asarray(s.obs["pose"])))
+    held = env_step(single_sys, state0, state0.target)
+    assert bool(s.bad_action) and not bool(held.bad_action)
+    assert not bool(s.sim_error)  # the physics never saw the NaN (had it, it would have reverted the step)
+    np.testing.assert_array_equal(np.asarray(s.target), np.asarray(held.target))  # state0's target, sanitised
+    assert np.any(np.asarray(held.data.qpos) != np.asarray(state0.data.qpos))  # a held step moves, a reverted one not
+    np.testing.assert_array_equal(np.asarray(s.data.qpos), np.asarray(held.data.qpos))
 
 
 @pytest.mark.parametrize("kw, match", [
@@ -229,7 +233,11 @@ def test_broadphase_keeps_every_touching_pair(single_sys):
 @pytest.mark.slow
 @pytest.mark.e2e
 def test_random_actions_never_nan(single_sys):
-    """Random in-range poses (random rotations and grips) for a small batch: no NaN anywhere."""
+    """Random in-range poses (random rotations and grips) for a small batch: the physics never blows up.
+
+    env.physics reverts a non-finite step, so the state is finite by construction: the test reads
+    sim_error, which a reverted step sets, and checks the arms moved (a reverted step moves nothing).
+    """
     B, T = 4, 30
 
     @jax.jit
@@ -238,10 +246,13 @@ def test_random_actions_never_nan(single_sys):
         def body(s, k):
             a = jax.vmap(control.random_action)(jax.random.split(k, B))
             s = jax.vmap(lambda s, a: env.step(single_sys, s, a))(s, a)
-            return s, jnp.isfinite(s.data.qpos).all()
-        return jax.lax.scan(body, states, jax.random.split(keys[0], T))
-    s, finite = run(jax.random.split(jax.random.PRNGKey(5), B))
-    assert bool(finite.all()) and not bool(s.bad_action.any())
+            return s, s.sim_error
+        return states, jax.lax.scan(body, states, jax.random.split(keys[0], T))
+    s0, (s, sim_error) = run(jax.random.split(jax.random.PRNGKey(5), B))
+    assert not bool(sim_error.any()) and not bool(s.bad_action.any())
+    assert np.asarray(s.t).tolist() == [T] * B
+    moved = np.abs(np.asarray(s.data.qpos) - np.asarray(s0.data.qpos)).max(axis=1)  # (B,) largest joint change
+    assert (moved > 1e-2).all(), moved
 
 
 @pytest.fixture(scope="module")
