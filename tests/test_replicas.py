@@ -6,6 +6,12 @@ step each (their lrs differ, and the lr of a single run is static).
 """
 import dataclasses
 import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -22,6 +28,7 @@ OCFG = optim.AdamWConfig(lr=2e-3, warmup_steps=2, total_steps=8)
 TCFG = train.TrainConfig(steps=8, batch=8, log_every=4, ckpt_every=4)
 REPS = [replicas.Replica(seed=0, lr=2e-3), replicas.Replica(seed=1, lr=1e-3)]
 QUIET = dict(progress=False, log=lambda *_: None)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -31,16 +38,23 @@ def ds():
     return datasets.from_episodes(eps, lengths, seeds)
 
 
-def fit_replicas(ds, root, **kw):
-    """replicas.fit of REPS into root/r0, root/r1."""
-    return replicas.fit(ds, CFG, OCFG, TCFG, REPS, [root / "r0", root / "r1"], **QUIET, **kw)
+def fit_replicas(ds, root, reps=REPS, tcfg=TCFG, **kw):
+    """replicas.fit of `reps` into root/r0, root/r1."""
+    return replicas.fit(ds, CFG, OCFG, tcfg, reps, [root / f"r{r}" for r in range(len(reps))], **QUIET, **kw)
 
 
 @pytest.fixture(scope="module")
 def runs(ds, tmp_path_factory):
     """(root, stacked replica state, [single run states]): the replicas and the two single runs they stand for."""
     root = tmp_path_factory.mktemp("replicas")
-    state = fit_replicas(ds, root)
+    calls = []
+
+    def eval_fn(params, cfg, norm, step):  # each replica's own params; "success" picks each one's best
+        calls.append(step)
+        return {"success": float(optim.global_norm(params)), "head": float(params["head"]["w"][0, 0])}
+
+    state = fit_replicas(ds, root, eval_fn=eval_fn, tcfg=dataclasses.replace(TCFG, eval_every=4))
+    assert calls == [4, 4, 8, 8]
     singles = [train.fit(ds, CFG, dataclasses.replace(OCFG, lr=r.lr), dataclasses.replace(TCFG, seed=r.seed),
                          root / f"single{i}", **QUIET) for i, r in enumerate(REPS)]
     return root, jax.device_get(state), [jax.device_get(s) for s in singles]
@@ -58,13 +72,17 @@ def test_replicas_are_the_single_runs(runs):
     for r, single in enumerate(singles):
         mine = replicas.unstack(state, r)
         # the same run: configs, normalisation and dataset identity, as train.fit writes them
-        assert json.loads((root / f"r{r}" / "config.json").read_text()) == \
-            json.loads((root / f"single{r}" / "config.json").read_text())
+        meta = [json.loads((root / d / "config.json").read_text()) for d in (f"r{r}", f"single{r}")]
+        assert meta[0]["config"]["train"].pop("eval_every") == 4 and meta[1]["config"]["train"].pop("eval_every") == 0
+        assert meta[0] == meta[1]
         a, b = (runlog.read_rows(root / d / "loss.csv") for d in (f"r{r}", f"single{r}"))
         assert [x["step"] for x in a] == list(range(1, 9))
         assert a[0]["loss"] == b[0]["loss"] and a[0]["lr"] == b[0]["lr"]  # step 1: same params, same batch: exact
-        for name in ("loss", "l1", "kl", "grad_norm", "lr"):
-            np.testing.assert_allclose([x[name] for x in a], [x[name] for x in b], rtol=2e-5, atol=1e-7, err_msg=name)
+        # then float rounding: under vmap XLA sums one bias gradient in another order (a few ulps at step 1), and
+        # Adam's first steps move near-zero-gradient leaves by ~lr * sign(g); the KL, a difference of nearly equal
+        # terms, shows it most
+        for name, rtol in (("loss", 2e-6), ("l1", 2e-6), ("kl", 1e-4), ("grad_norm", 1e-5), ("lr", 1e-7)):
+            np.testing.assert_allclose([x[name] for x in a], [x[name] for x in b], rtol=rtol, atol=1e-9, err_msg=name)
         assert int(mine.opt.step) == int(single.opt.step) == 8
         for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(single.params), jax.tree.leaves(mine.params)):
             if zero_grad(path):
@@ -80,6 +98,13 @@ def test_replicas_are_the_single_runs(runs):
     assert not np.array_equal(replicas.unstack(state, 0).params["head"]["w"], replicas.unstack(state, 1).params["head"]["w"])
     lrs = [runlog.read_rows(root / f"r{r}" / "loss.csv")[-1]["lr"] for r in range(2)]
     assert lrs[0] == pytest.approx(2 * lrs[1])
+    # each replica's evaluation saw its own params, and its ckpt_best holds its best by "success"
+    for r in range(2):
+        ev = runlog.read_rows(root / f"r{r}" / "eval.csv")
+        assert [e["step"] for e in ev] == [4, 8]
+        assert ev[-1]["head"] == pytest.approx(float(replicas.unstack(state, r).params["head"]["w"][0, 0]))
+        best = max(ev, key=lambda e: (e["success"], e["step"]))
+        assert json.loads((root / f"r{r}" / saved.BEST).with_suffix(".json").read_text())["step"] == best["step"]
 
 
 @pytest.mark.slow
@@ -94,6 +119,14 @@ def test_replicas_resume_bit_exactly(runs, ds, tmp_path):
     for r in range(2):
         a, b = (runlog.read_rows(d / f"r{r}" / "loss.csv") for d in (root, tmp_path))
         assert [(x["step"], x["loss"], x["grad_norm"]) for x in a] == [(x["step"], x["loss"], x["grad_norm"]) for x in b]
+    # replicas checkpointed at different steps are not resumed together
+    mixed = tmp_path.parent / (tmp_path.name + "_mixed")
+    shutil.copytree(tmp_path, mixed)
+    fit_replicas(ds, mixed / "ahead", stop_at=4)
+    shutil.copytree(mixed / "ahead" / "r1", mixed / "r1", dirs_exist_ok=True)  # r1 back at step 4 ...
+    shutil.copytree(root / "r0", mixed / "r0", dirs_exist_ok=True)  # ... and r0 at step 8
+    with pytest.raises(Exception, match=r"cannot resume the replicas together: .* steps \[4, 8\]"):
+        fit_replicas(ds, mixed, resume=True)
     # another lr for replica 1 is another run: refused, naming the field
     other = [REPS[0], dataclasses.replace(REPS[1], lr=5e-4)]
     with pytest.raises(Exception, match="cannot resume.*lr"):
@@ -102,6 +135,27 @@ def test_replicas_resume_bit_exactly(runs, ds, tmp_path):
     sub = [REPS[0], dataclasses.replace(REPS[1], episodes=(0, 3))]
     with pytest.raises(Exception, match="cannot resume.*episodes"):
         replicas.fit(ds, CFG, OCFG, TCFG, sub, [tmp_path / "r0", tmp_path / "r1"], resume=True, **QUIET)
+
+
+@pytest.mark.slow
+def test_a_diverging_replica_stops_alone(ds, runs, tmp_path):
+    """One replica's lr blows it up: it stops at its first non-finite loss, the other trains to the end."""
+    reps = [REPS[0], dataclasses.replace(REPS[1], lr=1e30)]  # lr still the only traced value: the same program
+    with pytest.raises(train.NonFiniteError, match=r"replica 1 .*r1.*: loss .* at step \d+, stopped"):
+        fit_replicas(ds, tmp_path, reps)
+    bad = runlog.read_rows(tmp_path / "r1" / "loss.csv")
+    assert not np.isfinite(bad[-1]["loss"]) or not np.isfinite(bad[-1]["grad_norm"])
+    assert all(np.isfinite(r["loss"]) and np.isfinite(r["grad_norm"]) for r in bad[:-1])
+    step = lambda d: checkpoint_step(tmp_path / d)
+    assert step("r0") == 8 and (step("r1") is None or step("r1") < bad[-1]["step"])
+    good = runlog.read_rows(tmp_path / "r0" / "loss.csv")  # replica 0 is untouched by its neighbour
+    assert [r["loss"] for r in good] == [r["loss"] for r in runlog.read_rows(runs[0] / "r0" / "loss.csv")]
+
+
+def checkpoint_step(out):
+    """The step of out's latest checkpoint, or None."""
+    path = out / saved.CKPT
+    return json.loads(path.with_suffix(".json").read_text())["step"] if path.exists() else None
 
 
 def test_a_replica_samples_only_its_episodes(ds):
@@ -146,6 +200,44 @@ def test_bad_replica_values_are_refused(ds, tmp_path):
         replicas.run_configs(OCFG, TCFG, replicas.Replica(lr=-1e-3))
 
 
+SHARDED = textwrap.dedent("""
+    import json, sys, jax, numpy as np
+    from pathlib import Path
+    from ptejax.nn import optim
+    from ptejax.data import datasets
+    from ptejax.policies import act
+    from ptejax.training import replicas, train
+    assert len(jax.devices()) == 2
+    cfg = act.preset("tiny", state_dim=7, use_images=False)
+    eps, lengths, seeds = datasets.synthetic(6, t_max=40, state_dim=7)
+    ds = datasets.from_episodes(eps, lengths, seeds)
+    reps = [replicas.Replica(seed=0, lr=2e-3), replicas.Replica(seed=1, lr=1e-3)]
+    out = {}
+    for d in (1, 2):
+        root = Path(sys.argv[1]) / str(d)
+        state = replicas.fit(ds, cfg, optim.AdamWConfig(lr=2e-3, warmup_steps=2, total_steps=8),
+                             train.TrainConfig(steps=8, batch=8, log_every=4, ckpt_every=4), reps,
+                             [root / "r0", root / "r1"], devices=jax.devices()[:d], progress=False, log=lambda *_: None)
+        out[d] = {"devices": len(state.params["head"]["w"].sharding.device_set),
+                  "loss": [[float(r["loss"]) for r in __import__("ptejax.util.runlog", fromlist=["x"]).read_rows(root / f"r{i}" / "loss.csv")]
+                           for i in range(2)]}
+    print(json.dumps(out))
+""")
+
+
+@pytest.mark.slow
+def test_replicas_split_over_two_devices(tmp_path):
+    """K = 2 on two (host) devices: one replica each, the same losses as on one device."""
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu",
+           "PYTHONPATH": str(ROOT)}
+    res = subprocess.run([sys.executable, "-c", SHARDED, str(tmp_path)], env=env, cwd=ROOT, capture_output=True,
+                         text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["1"]["devices"] == 1 and out["2"]["devices"] == 2
+    np.testing.assert_allclose(out["2"]["loss"], out["1"]["loss"], rtol=1e-5)
+
+
 @pytest.mark.parametrize("flags, match", [
     (["--replicas", "0"], "argument --replicas: invalid int value: .0. .allowed: an integer >= 1."),
     (["--replicas", "3", "--vary", "lr=1e-4,2e-4"], "--vary lr=1e-4,2e-4: 2 value.s. for --replicas 3; expected 3"),
@@ -156,7 +248,6 @@ def test_bad_replica_values_are_refused(ds, tmp_path):
 ])
 def test_cli_refuses_bad_replica_flags_in_one_line(flags, match, tmp_path, capsys):
     import importlib.util
-    from pathlib import Path
     spec = importlib.util.spec_from_file_location("train_act", Path(__file__).parents[1] / "experiments" / "train_act.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)

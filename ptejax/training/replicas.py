@@ -169,7 +169,8 @@ def fit(ds, cfg, ocfg, tcfg, replicas, out_dirs, *, resume=False, stop_at=None, 
 
     cfg/ocfg/tcfg are the base run's; each Replica overrides its values (train.fit's arguments otherwise).
     eval_fn is called per replica as eval_fn(params_r, cfg, norm, step), with the BASE cfg (inference reads
-    neither kl_weight nor dropout).
+    neither kl_weight nor dropout). devices: the local devices the K axis is split over (default: all of them;
+    the most whose number divides K).
     Raises:
       NonFiniteError: after the others finished, naming the replicas whose loss went non-finite.
     """
