@@ -24,7 +24,7 @@ import numpy as np
 from ptejax.util import cli, cpu, distributed, io
 from ptejax.sim import env
 from ptejax.pte import executor
-from ptejax.policies import act, saved
+from ptejax.policies import act, act_policy, base, saved
 from ptejax.closedloop import cpu_sim, rollout
 
 
@@ -61,21 +61,21 @@ def _lane(f: int = 10):
 def time_mjx_loop(world, spec, params, norm, steps: int) -> dict:
     """One episode, a Python loop over steps with per-step jitted calls, the env MJX with batch 1."""
     lane = _lane()
-    select = jax.jit(lambda ens, prev, cur: cpu_sim.policy_action(spec, params, norm, lane, ens, prev, cur))
+    select = jax.jit(lambda ens, ps, prev, cur, key: cpu_sim.policy_action(spec, params, norm, lane, ens, ps, prev, cur, key))
     env_step = jax.jit(lambda s, a: env.step(world, s, a))
     carry = jax.jit(lambda k: rollout.init(world, spec, k, 0))(jax.random.PRNGKey(0))
-    state, ens, prev = carry.state, carry.sel, carry.prev
+    state, ens, ps, prev = carry.state, carry.sel, carry.policy, carry.prev
 
-    def loop(n, state, ens, prev):
+    def loop(n, state, ens, ps, prev):
         for _ in range(n):
-            cur = rollout.policy_obs(state.obs, spec.act_cfg)
-            ens, a, _ = select(ens, prev, cur)
+            cur = base.view(state.obs, spec.reads)
+            ens, ps, a, _ = select(ens, ps, prev, cur, carry.key)
             state, prev = env_step(state, np.asarray(a)), cur  # a host round trip, as a robot loop has
         jax.block_until_ready(state.t)
-        return state, ens, prev
-    state, ens, prev = loop(3, state, ens, prev)  # compile
+        return state, ens, ps, prev
+    state, ens, ps, prev = loop(3, state, ens, ps, prev)  # compile
     t0 = time.perf_counter()
-    loop(steps, state, ens, prev)
+    loop(steps, state, ens, ps, prev)
     dt = time.perf_counter() - t0
     return {"steps": steps, "run_s": dt, "closed_loop_steps_per_s": steps / dt}
 
@@ -113,7 +113,7 @@ def main():
         args.lanes *= len(jax.devices())
     params, cfg, norm = load(args)
     world = env.make(env.EnvConfig(task=args.task, image_hw=cfg.image_hw if cfg.use_images else None))
-    spec = rollout.PolicySpec(act_cfg=cfg)
+    spec = act_policy.ACTPolicy(cfg)
     sweep = time_sweep(world, spec, params, norm, args.lanes, args.steps)
     base = {"mjx_batch1": time_mjx_loop(world, spec, params, norm, args.seq_steps)}
     if not cfg.use_images:

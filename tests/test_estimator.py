@@ -11,8 +11,7 @@ import pytest
 from ptejax.util import checkpoint
 from ptejax.sim import env
 from ptejax.data import datasets
-from ptejax.policies import act, estimator, saved
-from ptejax.closedloop import rollout
+from ptejax.policies import act, act_policy, base, estimator, perceive, saved
 
 S = 8  # the single-block state: pos (3), cos 2yaw, sin 2yaw, is_blue, swapped, lights off
 
@@ -125,18 +124,18 @@ def test_composed_policy_acts_on_the_estimate(composed):
     obs = {k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "state", "images")}
     est = estimator.predict(eparams, ecfg, enorm, ds.arrays["images"][3:5])  # (2, S) raw
     want = act.infer(ps, scfg, ns, {"pose": obs["pose"], "state": jnp.asarray(est)})
-    got = act.infer(pc, ccfg, nc, rollout.policy_obs(obs, ccfg))
+    got = act.infer(pc, ccfg, nc, base.view(obs, act_policy.reads(ccfg)))
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
     truth = act.infer(ps, scfg, ns, {"pose": obs["pose"], "state": obs["state"]})
     assert np.abs(np.asarray(got) - np.asarray(truth)).max() > 1e-3  # it does not act on the true state
-    assert "state" not in rollout.policy_obs(obs, ccfg)  # the simulator's state never reaches it
+    assert "state" not in base.view(obs, act_policy.reads(ccfg))  # the simulator's state never reaches it
 
 
 def test_composed_half_is_close(composed, tmp_path):
     d, ds, _, _ = composed
     saved.compose(d / "state.npz", d / "est.npz", tmp_path / "half.npz", half=True)
     (p32, c, n), (p16, _, _) = saved.load(d / "composed.npz"), saved.load(tmp_path / "half.npz")
-    obs = rollout.policy_obs({k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "images")}, c)
+    obs = base.view({k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "images")}, act_policy.reads(c))
     a32, a16 = act.infer(p32, c, n, obs), act.infer(p16, c, n, obs)
     assert np.abs(np.asarray(a32) - np.asarray(a16)).max() < 2e-2 * (np.abs(np.asarray(a32)).max() + 1)
 
@@ -282,18 +281,20 @@ def test_hold_still_reads_the_composed_policy_or_the_first_estimate(composed):
     reads each block where the first step's (t-1) estimate put it, the flags still from each step."""
     d, ds, _, _ = composed
     params, cfg, norm = saved.load(d / "composed.npz")
-    obs = rollout.policy_obs({k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "images")}, cfg)
+    obs = base.view({k: jnp.asarray(ds.arrays[k][3:5]) for k in ("pose", "images")}, act_policy.reads(cfg))
     nan = jnp.full((1, env.BLOCK_FEATURES), jnp.nan)
-    seen, first = rollout.hold_still(params, cfg, norm, obs, nan, 1e-9)
-    np.testing.assert_allclose(act.infer(params, rollout.inner(cfg), norm, seen), act.infer(params, cfg, norm, obs),
-                               rtol=1e-4, atol=1e-4)
-    held, first2 = rollout.hold_still(params, cfg, norm, obs, nan, 100.0)
+    seen, first = perceive.hold_still(params, cfg, norm, obs, nan, 1e-9)  # (2, S) readings
+    wrapped = perceive.policy(cfg, hold=1e-9)  # the wrapper: its state policy fed the held readings
+    chunk, state = wrapped.infer(params, norm, obs, wrapped.init_state(env.EnvConfig(task="single")), key=None)
+    np.testing.assert_allclose(chunk, act.infer(params, cfg, norm, obs), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(state["first"], first)
+    held, first2 = perceive.hold_still(params, cfg, norm, obs, nan, 100.0)
     np.testing.assert_allclose(first, first2)
-    np.testing.assert_allclose(held["state"][1, :env.BLOCK_FEATURES], seen["state"][0, :env.BLOCK_FEATURES], rtol=1e-6)
-    np.testing.assert_allclose(held["state"][:, env.BLOCK_FEATURES:], seen["state"][:, env.BLOCK_FEATURES:])
-    assert np.abs(np.asarray(seen["state"][1] - seen["state"][0])).max() > 1e-4  # the two steps read differently
+    np.testing.assert_allclose(held[1, :env.BLOCK_FEATURES], seen[0, :env.BLOCK_FEATURES], rtol=1e-6)
+    np.testing.assert_allclose(held[:, env.BLOCK_FEATURES:], seen[:, env.BLOCK_FEATURES:])
+    assert np.abs(np.asarray(seen[1] - seen[0])).max() > 1e-4  # the two steps read differently
     with pytest.raises(ValueError, match="only a policy reading a state estimator"):
-        rollout.PolicySpec(act_cfg=tiny(use_images=False), hold=0.04)
+        perceive.policy(tiny(use_images=False), hold=0.04)
 
 
 def test_tracked_reads_the_first_estimate_then_the_arms(composed):
@@ -302,19 +303,24 @@ def test_tracked_reads_the_first_estimate_then_the_arms(composed):
     from ptejax.policies import track
     d, ds, _, _ = composed
     params, cfg, norm = saved.load(d / "composed.npz")
-    frames = [rollout.policy_obs({k: jnp.asarray(ds.arrays[k][i]) for k in ("pose", "images")}, cfg) for i in (3, 4)]
+    frames = [base.view({k: jnp.asarray(ds.arrays[k][i]) for k in ("pose", "images")}, act_policy.reads(cfg)) for i in (3, 4)]
     want = estimator.predict(*estimator.load(d / "est.npz")[:3], ds.arrays["images"][3:4])[0]  # (S,) raw
     n = (cfg.state_dim - 2) // env.BLOCK_FEATURES
     trk = track.init(n, env.BLOCK_FEATURES, cfg.state_dim)
-    obs, trk = rollout.tracked(params, cfg, norm, track.TrackConfig(grip_lo=0.98, grip_hi=0.99), trk, frames[0], frames[0])
-    np.testing.assert_allclose(obs["state"], np.stack([want, want]), rtol=1e-4, atol=1e-4)
-    obs2, _ = rollout.tracked(params, cfg, norm, track.TrackConfig(grip_lo=0.98, grip_hi=0.99), trk, frames[0], frames[1])
-    np.testing.assert_allclose(obs2["state"], np.stack([want, want]), rtol=1e-4, atol=1e-4)
-    assert obs2["pose"].shape == (2, 26) and "images" not in obs2  # the inner state policy reads no images
-    chunk = act.infer(params, rollout.inner(cfg), norm, obs)
+    tcfg = track.TrackConfig(grip_lo=0.98, grip_hi=0.99)
+    first = base.history(frames[0], frames[0])  # the first step: its t-1 is the same reset frame
+    seen, trk = perceive.tracked(params, cfg, norm, tcfg, trk, first)
+    np.testing.assert_allclose(seen, np.stack([want, want]), rtol=1e-4, atol=1e-4)
+    seen2, _ = perceive.tracked(params, cfg, norm, tcfg, trk, base.history(frames[0], frames[1]))
+    np.testing.assert_allclose(seen2, np.stack([want, want]), rtol=1e-4, atol=1e-4)
+    wrapped = perceive.policy(cfg, track=tcfg)
+    assert wrapped.reads == ("pose", "images") and wrapped.policy.reads == ("pose", "state")  # the inner: no images
+    chunk, state = wrapped.infer(params, norm, first, wrapped.init_state(env.EnvConfig(task="single")), key=None)
+    np.testing.assert_allclose(chunk, act.infer(params, perceive.inner(cfg), norm, {"pose": first["pose"], "state": seen}))
     assert chunk.shape == (cfg.chunk, 26) and np.isfinite(np.asarray(chunk)).all()
+    np.testing.assert_allclose(state["track"].last, want, rtol=1e-4, atol=1e-4)
     with pytest.raises(ValueError, match="one or the other"):
-        rollout.PolicySpec(act_cfg=cfg, hold=0.05, track=track.TrackConfig())
+        perceive.policy(cfg, hold=0.05, track=track.TrackConfig())
 
 
 def test_compose_records_its_hold(composed, tmp_path):
@@ -327,21 +333,21 @@ def test_compose_records_its_hold(composed, tmp_path):
     # the rollout spec every script builds from a saved policy reads as the policy was measured unless told
     from ptejax.policies import track
     _, cfg, _ = saved.load(tmp_path / "held.npz")
-    assert saved.spec(tmp_path / "held.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, hold=0.04)
-    assert saved.spec(tmp_path / "held.npz", cfg, hold=0.0).hold == 0.0
+    assert saved.spec(tmp_path / "held.npz", cfg) == perceive.policy(cfg, hold=0.04)
+    assert saved.spec(tmp_path / "held.npz", cfg, hold=0.0) == act_policy.ACTPolicy(cfg)  # the composed model itself
     with pytest.raises(ValueError, match="hold=nan: expected a finite distance"):
         saved.spec(tmp_path / "held.npz", cfg, hold=float("nan"))
     tcfg = track.TrackConfig(radius=0.05)
     saved.compose(d / "state.npz", d / "est.npz", tmp_path / "tracked.npz", tracking=tcfg)
     assert saved.tracking(tmp_path / "tracked.npz") == tcfg and saved.tracking(tmp_path / "held.npz") is None
-    assert saved.spec(tmp_path / "tracked.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, track=tcfg)
-    assert saved.spec(tmp_path / "tracked.npz", cfg, hold=0.06) == rollout.PolicySpec(act_cfg=cfg, hold=0.06)
+    assert saved.spec(tmp_path / "tracked.npz", cfg) == perceive.policy(cfg, track=tcfg)
+    assert saved.spec(tmp_path / "tracked.npz", cfg, hold=0.06) == perceive.policy(cfg, hold=0.06)
     assert saved.reader(saved.spec(tmp_path / "tracked.npz", cfg))["track"]["radius"] == 0.05
     with pytest.raises(ValueError, match="one or the other"):
         saved.compose(d / "state.npz", d / "est.npz", tmp_path / "bad.npz", hold=0.04, tracking=tcfg)
     before = checkpoint.read(tmp_path / "held.npz")[0]
     saved.set_reader(tmp_path / "held.npz", tracking=tcfg)  # the reader changes, the weights do not
-    assert saved.spec(tmp_path / "held.npz", cfg) == rollout.PolicySpec(act_cfg=cfg, track=tcfg)
+    assert saved.spec(tmp_path / "held.npz", cfg) == perceive.policy(cfg, track=tcfg)
     after = checkpoint.read(tmp_path / "held.npz")[0]
     assert after.keys() == before.keys() and all(np.array_equal(after[k], before[k]) for k in before)
     with pytest.raises(checkpoint.CheckpointError, match="not a composed policy"):
@@ -364,11 +370,11 @@ def test_shipped_four_block_camera_policy_reads_the_blocks_and_heads_for_the_fir
 
     def start(key, cond):
         o = env.reset(sys_, key, cond).obs
-        p = rollout.policy_obs(o, cfg)
-        seen, _ = rollout.tracked(params, cfg, norm, spec.track, track.init(4, env.BLOCK_FEATURES, cfg.state_dim), p, p)
-        chunk = act.infer(params, rollout.inner(cfg), norm, seen)  # (k, 26)
+        p = base.history(*[base.view(o, spec.reads)] * 2)  # the first step's history
+        seen, _ = perceive.tracked(params, cfg, norm, spec.track, track.init(4, env.BLOCK_FEATURES, cfg.state_dim), p)
+        chunk, _ = spec.infer(params, norm, p, spec.init_state(sys_.cfg), key=key)  # (k, 26)
         blocks = lambda s: s[:24].reshape(4, env.BLOCK_FEATURES)[:, :3]
-        return blocks(seen["state"][1]), blocks(o["state"]), chunk[-1]
+        return blocks(seen[1]), blocks(o["state"]), chunk[-1]
 
     seen, true, end = jax.jit(jax.vmap(start))(jax.random.split(jax.random.PRNGKey(7), 8), jnp.arange(8) % 4)
     err = np.linalg.norm(np.asarray(seen) - np.asarray(true), axis=-1) * 1000  # (8, 4) mm

@@ -6,6 +6,7 @@ import pytest
 
 from ptejax.sim import env, metrics, scene
 from ptejax.pte import executor
+from ptejax.policies import act_policy
 from ptejax.closedloop import rollout, rollout_metrics, sweep
 from ptejax.sim.metrics import CLASSES, NEVER
 
@@ -194,7 +195,7 @@ def test_bad_config():
 def test_policy_episodes_carry_the_record(single_sys, shipped_policy):
     """The shipped policy on one layout: rollout_metrics gives rollout's own outcome plus the record."""
     params, cfg, norm = shipped_policy
-    spec = rollout.PolicySpec(act_cfg=cfg)
+    spec = act_policy.ACTPolicy(cfg)
     n = len(jax.devices())
     keys = sweep.episode_keys(0, np.zeros(n, int))  # the sweep's episode 0: sorted at 6.85 s on a CPU run
     lanes = executor.lanes(np.zeros(n, int), 0.05)

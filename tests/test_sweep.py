@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from ptejax.pte import ensemble, executor
+from ptejax.policies import act_policy
 from ptejax.closedloop import rollout, sweep
 
 STEPS = 40  # 2 s: the arms reach for the block, at different speeds for f = 0 and f = 10
@@ -25,14 +26,14 @@ SCRIPT = textwrap.dedent("""
     import jax, numpy as np
     from ptejax.sim import env
     from ptejax.pte import executor
-    from ptejax.policies import saved
+    from ptejax.policies import act_policy, saved
     from ptejax.closedloop import rollout, sweep
     FS, STEPS, CALLS = FS_, STEPS_, int(sys.argv[1])
     params, cfg, norm = saved.load("assets/policy")
     sys_ = env.make(env.EnvConfig(task="single"))
     n = 4 * len(FS)  # 16 lanes: each f of FS on 4 episodes
     keys, fs = sweep.episode_keys(1, range(n)), np.tile(FS, 4)
-    run = lambda sl: rollout.policy_episodes(sys_, rollout.PolicySpec(act_cfg=cfg), params, norm, keys[sl],
+    run = lambda sl: rollout.policy_episodes(sys_, act_policy.ACTPolicy(cfg), params, norm, keys[sl],
                                              np.arange(n)[sl] % 4, executor.lanes(fs[sl], 0.05), STEPS,
                                              hook=rollout.LastObs())
     parts = [run(slice(i * n // CALLS, (i + 1) * n // CALLS)) for i in range(CALLS)]
@@ -76,7 +77,7 @@ def test_sharded_sweep_matches_single_device():
 @pytest.fixture(scope="module")
 def sweep_run(single_sys, shipped_policy):
     params, cfg, norm = shipped_policy
-    spec = rollout.PolicySpec(act_cfg=cfg)
+    spec = act_policy.ACTPolicy(cfg)
     run = lambda seed, fs: rollout.policy_episodes(single_sys, spec, params, norm, sweep.episode_keys(seed, range(4)),
                                                    np.arange(4) % 4, executor.lanes(np.array(fs), 0.05), STEPS,
                                                    hook=rollout.LastObs())
@@ -155,12 +156,12 @@ def test_non_finite_action_is_reported():
     assert not bool(ok)
 
 
-def test_perceive_shifts_only_the_block_positions():
+def test_observe_shifts_only_the_block_positions():
     from ptejax.policies import act
     cfg = act.preset("tiny", use_images=False, state_dim=14)
     state = np.arange(2 * 6 + 2, dtype=np.float32)  # two blocks of (pos, cos, sin, is_blue), two flags
     bias = np.array([[0.1, 0.2, 0.3], [-1.0, -2.0, -3.0]], np.float32)
-    seen = rollout.perceive({"pose": np.zeros(26), "state": state, "images": None}, cfg, bias)
+    seen = rollout.observe({"pose": np.zeros(26), "state": state, "images": None}, act_policy.reads(cfg), bias)
     want = state.copy()
     want[[0, 1, 2, 6, 7, 8]] += bias.ravel()
     np.testing.assert_allclose(np.asarray(seen["state"]), want)

@@ -643,14 +643,14 @@ def test_shipped_four_block_policy_heads_for_the_first_block():
     """assets/policy_four_state: per-block state tokens; from a fresh four-block reset the chunk it predicts
     ends with a hand over block 0 (the block the demonstrator takes first), the start it used to miss."""
     from ptejax.sim import env
-    from ptejax.closedloop import rollout
+    from ptejax.policies import act_policy, base
     params, cfg, norm = saved.load(ROOT / "assets" / "policy_four_state")
     assert cfg.state_dim == 26 and cfg.state_block_features == 6 and not cfg.use_images
     sys_ = env.make(env.EnvConfig(task="four"))
     keys = jax.random.split(jax.random.PRNGKey(7), 8)
 
     def start(key, cond):
-        obs = rollout.policy_obs(env.reset(sys_, key, cond).obs, cfg)
+        obs = base.view(env.reset(sys_, key, cond).obs, act_policy.reads(cfg))
         chunk = act.infer(params, cfg, norm, jax.tree.map(lambda x: jnp.stack([x, x]), obs))  # (k, 26)
         return chunk[-1], obs["state"][:3]
 

@@ -19,7 +19,7 @@ import numpy as np
 from ptejax.util import cli, cpu, io
 from ptejax.sim import env
 from ptejax.pte import executor
-from ptejax.policies import fit, saved
+from ptejax.policies import act_policy, fit, saved
 from ptejax.closedloop import rollout, sweep
 from ptejax.studies import grasp_trace
 
@@ -46,7 +46,7 @@ def main():
     lanes = [(v, f, e) for v in args.variants for f in args.f for e in range(args.episodes)]
     fs = np.array([[f, 0 if v == "grip_now" else f] for v, f, _ in lanes])
     keys = sweep.episode_keys(args.seed, np.array([e for *_, e in lanes]))
-    out = rollout.policy_episodes(world, rollout.PolicySpec(act_cfg=act_cfg), params, norm, keys, np.zeros(len(lanes), int),
+    out = rollout.policy_episodes(world, act_policy.ACTPolicy(act_cfg), params, norm, keys, np.zeros(len(lanes), int),
                                   executor.lanes(fs, 0.05), args.steps, hook=grasp_trace.GraspTrace())
     recs = jax.tree.map(np.asarray, out["trace"])
     rows = [{"variant": v, "f": f, "episode": e, **grasp_trace.summarise(jax.tree.map(lambda x: x[i], recs), world.cfg.ctrl_dt)}

@@ -47,12 +47,13 @@ def sweep_check() -> dict:
     from ptejax.util import distributed
     from ptejax.sim import env
     from ptejax.pte import executor
+    from ptejax.policies import act_policy
     from ptejax.closedloop import rollout, sweep
 
     sys_ = env.make(env.EnvConfig(task="single", max_seconds=STEPS / env.EnvConfig().ctrl_hz))
     cfg, params, norm = tiny_policy(sys_.cfg.state_dim)
     lanes = executor.lanes(np.array(F_PAIRS), np.linspace(0.02, 0.2, LANES).astype(np.float32))
-    out = rollout.policy_episodes(sys_, rollout.PolicySpec(act_cfg=cfg), params, norm,
+    out = rollout.policy_episodes(sys_, act_policy.ACTPolicy(cfg), params, norm,
                                   sweep.episode_keys(1, range(LANES)), np.arange(LANES) % 4, lanes, STEPS,
                                   hook=rollout.LastObs())
     pads = np.array([distributed.pad_to_devices(n) for n in range(1, 9)])  # over the global device count

@@ -20,8 +20,7 @@ import numpy as np
 
 from ptejax.sim import env, scene
 from ptejax.pte import executor
-from ptejax.policies import act
-from ptejax.closedloop import rollout
+from ptejax.policies import base
 from ptejax.sim.control import ACTION_DIM, POSE_DIM
 
 
@@ -149,21 +148,25 @@ def observe(sim: Sim) -> dict:
 # ----------------------------------------------------------------------------- the loop
 
 @functools.partial(jax.jit, static_argnames=("spec",))
-def policy_action(spec, params, norm, lane, ens, prev: dict, cur: dict):
-    """One device call per control step: ACT on (t-1, t) and the action selection: (ens, action, ok)."""
-    chunk = act.infer(params, spec.act_cfg, norm, rollout.history(prev, cur))
-    return executor.select(ens, chunk, lane, newest_first=spec.newest_first)
+def policy_action(spec, params, norm, lane, sel, state, prev: dict, cur: dict, key):
+    """One device call per control step: the policy on (t-1, t) and the action selection: (sel, state, action, ok)."""
+    chunk, state = spec.infer(params, norm, base.history(prev, cur), state, key=key)
+    sel, action, ok = executor.select(sel, chunk, lane)
+    return sel, state, action, ok
 
 
-def run_policy(sim: Sim, spec, params, norm, lane, steps: int) -> dict:
-    """`steps` closed-loop control steps, one at a time, the action brought to the host each step."""
-    if spec.act_cfg.reads_images:
+def run_policy(sim: Sim, spec, params, norm, lane, steps: int, key=None) -> dict:
+    """`steps` closed-loop control steps of the policy `spec` (a base.Policy), one at a time, the action brought to
+    the host each step; key: the policy's PRNG stream (each step's key: fold_in(key, t)), default PRNGKey(0)."""
+    if "images" in spec.reads:
         raise ValueError("the C-simulator baseline renders no images: use a state policy (use_images=False)")
-    pick = lambda o: rollout.policy_obs(o, spec.act_cfg)
-    ens, prev, ok = executor.init(spec.act_cfg.chunk), pick(observe(sim)), True
-    for _ in range(steps):
+    base.check(spec)
+    key = jax.random.PRNGKey(0) if key is None else key
+    pick = lambda o: base.view(o, spec.reads)
+    sel, state, prev, ok = executor.init(spec.chunk), spec.init_state(sim.cfg), pick(observe(sim)), True
+    for t in range(steps):
         cur = pick(observe(sim))
-        ens, a, good = policy_action(spec, params, norm, lane, ens, prev, cur)
+        sel, state, a, good = policy_action(spec, params, norm, lane, sel, state, prev, cur, jax.random.fold_in(key, t))
         step(sim, np.asarray(a))  # the host round trip a robot loop has
         prev, ok = cur, ok and bool(good)
     return {"obs": observe(sim), "ok": ok}

@@ -12,7 +12,7 @@ import numpy as np
 from ptejax.util import checkpoint, io, keys
 from ptejax.sim import env
 from ptejax.pte import executor
-from ptejax.policies import saved
+from ptejax.policies import act_policy, saved
 from ptejax.closedloop import rollout, sweep
 
 
@@ -47,7 +47,7 @@ def make_eval_fn(task: str, act_cfg, episodes: int, seed: int = 0, max_seconds: 
     if act_cfg.use_state and act_cfg.state_dim != ecfg.state_dim:
         raise ValueError(f"the model reads a state of {act_cfg.state_dim} numbers; task {task!r} gives {ecfg.state_dim}")
     world = env.make(ecfg)
-    spec = rollout.PolicySpec(act_cfg=act_cfg)
+    spec = act_policy.ACTPolicy(act_cfg)
 
     def eval_fn(params, cfg, norm, step):
         if cfg != act_cfg:

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from ptejax.sim import env, expert, metrics
+from ptejax.policies import base
 from ptejax.closedloop import rollout
 
 
@@ -81,7 +82,7 @@ class Detectors(rollout.Hook):
         return record(world, carry.state, h)
 
 
-def policy_episodes(world: env.World, spec: rollout.PolicySpec, params, norm, keys, conditions, lanes, steps: int,
+def policy_episodes(world: env.World, spec: base.Policy, params, norm, keys, conditions, lanes, steps: int,
                     mcfg: metrics.MetricsConfig = metrics.MetricsConfig(), starts=None) -> dict:
     """rollout.policy_episodes with the failure detectors: one record per episode (see `record`)."""
     return rollout.policy_episodes(world, spec, params, norm, keys, conditions, lanes, steps, starts,

@@ -15,8 +15,7 @@ import numpy as np
 
 from ptejax.util import checkpoint
 from ptejax.data import datasets
-from ptejax.policies import act, estimator, track
-from ptejax.closedloop import rollout
+from ptejax.policies import act, base, estimator, perceive, track
 
 CKPT = "ckpt/ckpt.npz"  # a run's latest checkpoint, relative to its folder
 BEST = "ckpt_best/ckpt.npz"  # its best checkpoint by closed-loop success
@@ -114,8 +113,8 @@ def compose(state_policy, estimator_file, dst, half: bool = False, hold: float =
             tracking: track.TrackConfig | None = None) -> act.ACTConfig:
     """Write a perceive-then-act camera policy: the policy at `state_policy` reading, at every step, the
     state that the saved estimator (ptejax/policies/estimator.py) reads off the images, never the simulator's;
-    `hold` (m) or `tracking` is recorded as the rollouts' default (rollout.PolicySpec.hold / .track;
-    policy.hold, policy.tracking).
+    `hold` (m) or `tracking` is recorded as the rollouts' default (perceive.Perceive.hold / .track;
+    saved.hold, saved.tracking, saved.spec).
 
     The estimator's readout is refolded into the policy's state normalisation (exact); returns the config."""
     src = resolve(state_policy)
@@ -132,7 +131,7 @@ def compose(state_policy, estimator_file, dst, half: bool = False, hold: float =
     if diff:
         raise checkpoint.CheckpointError(f"{estimator_file} does not fit {src}: " + "; ".join(diff))
     cfg = dataclasses.replace(pcfg, state_from_images=True, **layout)
-    rollout.PolicySpec(act_cfg=cfg, hold=hold, track=tracking)  # one clear line for a hold or track it cannot use
+    perceive.policy(cfg, hold, tracking)  # one clear line for a hold or track it cannot use
     params, _, norm = load(src)
     tree = jax.device_get(params) | {"estimator": estimator.renormalised(eparams, enorm, jax.device_get(norm["state"]))}
     if half:
@@ -157,7 +156,7 @@ def set_reader(path, hold: float = 0.0, tracking: track.TrackConfig | None = Non
     flat, meta = checkpoint.read(src)
     if "composed" not in meta:
         raise checkpoint.CheckpointError(f"{src}: not a composed policy (policy.compose); it reads no estimate")
-    rollout.PolicySpec(act_cfg=model_config(meta, src), hold=hold, track=tracking)  # one clear line for a misfit
+    perceive.policy(model_config(meta, src), hold, tracking)  # one clear line for a misfit
     meta = {k: v for k, v in meta.items() if k not in checkpoint.OWN_KEYS}
     meta["composed"] = {**meta["composed"], "hold": float(hold),
                         "track": None if tracking is None else dataclasses.asdict(tracking)}
@@ -174,17 +173,21 @@ def tracking(path) -> track.TrackConfig | None:
         raise checkpoint.CheckpointError(f"{path}: bad track in its metadata ({e})") from None
 
 
-def spec(path, act_cfg, hold: float | None = None, tracking="own") -> rollout.PolicySpec:
-    """The rollout spec of the policy saved at `path` (act_cfg as load returns it), read as it was measured:
-    its own hold and track, unless `hold` (m; a hold given turns its own track off) or `tracking` (a
-    track.TrackConfig, or None: off) is given."""
+def spec(path, act_cfg, hold: float | None = None, tracking="own"):
+    """The policy saved at `path` (act_cfg as load returns it) for the rollout, read as it was measured: its own
+    hold and track (a perceive.Perceive; neither: act_policy.ACTPolicy), unless `hold` (m; a hold given turns its
+    own track off) or `tracking` (a track.TrackConfig, or None: off) is given."""
     if tracking == "own":
         tracking = globals()["tracking"](path) if hold is None else None
     if hold is None:
         hold = 0.0 if tracking is not None else globals()["hold"](path)
-    return rollout.PolicySpec(act_cfg=act_cfg, hold=float(hold), track=tracking)
+    return perceive.policy(act_cfg, float(hold), tracking)
 
 
-def reader(spec: rollout.PolicySpec) -> dict:
-    """How a spec reads the blocks, for a results file: {"hold": m, "track": its config or None}."""
-    return {"hold": spec.hold, "track": None if spec.track is None else dataclasses.asdict(spec.track)}
+def reader(spec) -> dict:
+    """Which policy kind ran and how it read the blocks, for a results file: {"policy": its registered name,
+    "hold": m, "track": its config or None}."""
+    if not isinstance(spec, perceive.Perceive):
+        return {"policy": base.name(spec), "hold": 0.0, "track": None}
+    return {"policy": base.name(spec), "hold": spec.hold,
+            "track": None if spec.track is None else dataclasses.asdict(spec.track)}

@@ -13,7 +13,8 @@ import numpy as np
 from ptejax.util import io
 from ptejax.sim import env, metrics
 from ptejax.pte import executor
-from ptejax.closedloop import rollout, rollout_metrics, sweep
+from ptejax.policies import perceive
+from ptejax.closedloop import rollout_metrics, sweep
 
 
 PAPER = {"f0": {"episodes": 60, "success": 0.65, "colour_error": 0.12, "covariate_shift": 0.18,
@@ -37,10 +38,10 @@ def run_policy(loaded, fs: list[int], episodes: int, m: float, seed: int, batch:
                mcfg: metrics.MetricsConfig, seconds: float | None = None,
                block_order: str = "visual", hold: float = 0.0, track=None) -> tuple[dict, float, env.World]:
     """Every (f, episode) lane of a loaded policy (params, act_cfg, norm) on four blocks: per-lane arrays,
-    wall seconds and the env. Episode e has condition e % 4 and key sweep.episode_keys(seed, [e]) for every f; hold, track: rollout.PolicySpec's."""
+    wall seconds and the env. Episode e has condition e % 4 and key sweep.episode_keys(seed, [e]) for every f; hold, track: perceive.policy's."""
     params, act_cfg, norm = loaded
     sys_ = env.make(env.EnvConfig(task="four", **act_cfg.env_images, max_seconds=seconds, block_order=block_order))
-    spec = rollout.PolicySpec(act_cfg=act_cfg, hold=hold, track=track)
+    spec = perceive.policy(act_cfg, hold, track)
     f_lane = np.repeat(fs, episodes)
     ep = np.tile(np.arange(episodes), len(fs))
     keys = np.asarray(sweep.episode_keys(seed, ep))

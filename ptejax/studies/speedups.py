@@ -29,6 +29,7 @@ import numpy as np
 from ptejax.util import distributed, io
 from ptejax.sim import env
 from ptejax.pte import executor, schedules
+from ptejax.policies import base
 from ptejax.closedloop import rollout, sweep
 
 METHODS = ("pte", "grip_now", "adaptive", "chunked", "naive")
@@ -131,16 +132,16 @@ class OffsetStats(rollout.Hook):
         return {"f_mean": mean[0], "f_grip_mean": mean[1], "live_steps": count}
 
 
-def run(world: env.World, spec: rollout.PolicySpec, params, norm, settings, episodes: int, seed: int = 0,
+def run(world: env.World, spec: base.Policy, params, norm, settings, episodes: int, seed: int = 0,
         condition: str = "basic", steps: int | None = None) -> dict:
     """Every setting on episodes 0..episodes-1 as ONE program: per-lane host arrays plus "setting", "episode"."""
     n = len(settings) * episodes
     pad = distributed.pad_to_devices(n)
     ep = np.concatenate([np.tile(np.arange(episodes), len(settings)), np.arange(pad) % episodes])
     per_lane = [s for s in settings for _ in range(episodes)] + [settings[0]] * pad
-    lanes, keys = lane_batch(per_lane, spec.act_cfg.chunk), sweep.episode_keys(seed, ep)
+    lanes, keys = lane_batch(per_lane, spec.chunk), sweep.episode_keys(seed, ep)
     sigmas = np.array([s.get("sigma", 0.0) for s in per_lane])
-    if sigmas.any() and not spec.act_cfg.reads_state:
+    if sigmas.any() and "state" not in spec.reads:
         raise ValueError(f"sigma={sigmas.max()}: a perception error needs a policy that reads the block state; "
                          "this one reads images only")
     biases = rollout.perception_bias(keys, sigmas, world.cfg.n_blocks) if sigmas.any() else None

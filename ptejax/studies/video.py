@@ -31,7 +31,7 @@ from jax import lax
 
 from ptejax.sim import env, expert, render
 from ptejax.pte import executor
-from ptejax.policies import saved
+from ptejax.policies import act_policy, base, saved
 from ptejax.closedloop import rollout, sweep
 
 STATUS_KEYS = ("t", "sorted", "wrong", "dropped", "success", "done", "failure", "success_time",
@@ -135,10 +135,10 @@ class ExpertStep:
 
 @dataclasses.dataclass(frozen=True)
 class PolicyStep:
-    """The sweep's closed-loop step (rollout.step: ACT -> action selection -> physics);
+    """The sweep's closed-loop step (rollout.step: the policy -> action selection -> physics);
     aux = (params, norm, lane), carry a rollout.Carry."""
 
-    spec: rollout.PolicySpec
+    spec: base.Policy
 
     def __call__(self, world, aux, carry):
         params, norm, lane = aux
@@ -304,7 +304,7 @@ def expert_video(world: env.World, out, condition=0, seed: int = 0, vcfg: VideoC
 def policy_video_of(world: env.World, params, act_cfg, norm, condition, f: int, m: float, seed: int, out,
                     vcfg: VideoConfig = VideoConfig(), episode: int = 0, max_steps: int | None = None,
                     log=print, lane: executor.Lane | None = None, label: str | None = None,
-                    spec: rollout.PolicySpec | None = None) -> Written:
+                    spec: base.Policy | None = None) -> Written:
     """One closed-loop policy episode with proleptic variable f: episode `episode` of sweep_f's sweep.
 
     Args:
@@ -316,14 +316,14 @@ def policy_video_of(world: env.World, params, act_cfg, norm, condition, f: int, 
       max_steps: cut after this many control steps (default: the env's time limit plus the tail).
       lane, label: any one executor.Lane (adaptive PTE, chunked execution) in place of PTE (f, m),
         and the status bar's name for it.
-      spec: how the policy reads (a composed policy's hold or track: saved.spec); None: PolicySpec(act_cfg).
+      spec: how the policy reads (a composed policy's hold or track: saved.spec); None: act_policy.ACTPolicy(act_cfg).
     """
     lane = jax.tree.map(lambda x: x[0], executor.lanes([f], [m])) if lane is None else lane
     executor.check(lane, act_cfg.chunk)
     rollout.check_env(world.cfg, act_cfg)
     cond = condition_index(condition, episode)
     key = sweep.episode_keys(seed, [episode])[0]
-    spec = rollout.PolicySpec(act_cfg=act_cfg) if spec is None else spec
+    spec = act_policy.ACTPolicy(act_cfg) if spec is None else spec
     carry = _init(world, spec, key, jnp.int32(cond))
     aux = (params, norm, lane)
     steps = max_steps or world.cfg.max_steps + math.ceil(vcfg.tail_s * world.cfg.ctrl_hz)
