@@ -173,6 +173,22 @@ def test_a_replica_samples_only_its_episodes(ds):
         replicas.span(ds, (4, 7))
 
 
+def test_only_the_values_that_differ_are_traced(ds):
+    whole = replicas.span(ds, None)
+    program = lambda reps: replicas.program([replicas.configs(CFG, OCFG, TCFG, r) for r in reps],
+                                            [replicas.span(ds, r.episodes) for r in reps], whole)
+    cfg, ocfg, pad, hyper = program(REPS)
+    assert sorted(hyper) == ["lr"] and hyper["lr"].tolist() == pytest.approx([2e-3, 1e-3])
+    assert (cfg, ocfg, pad) == (CFG, OCFG, 0)  # the shared values stay static: the single run's program
+    reps = [replicas.Replica(seed=0, kl_weight=1.0, dropout=0.2, aug_shift=2),
+            replicas.Replica(seed=1, kl_weight=1.0, dropout=0.1, aug_shift=1, episodes=(0, 3))]
+    cfg, ocfg, pad, hyper = program(reps)
+    assert sorted(hyper) == ["dropout", "shift", "span"] and cfg.kl_weight == 1.0 and pad == 2
+    assert hyper["span"].tolist() == [list(whole), list(replicas.span(ds, (0, 3)))]
+    # a subset shared by every replica is still sampled from
+    assert "span" in program([replicas.Replica(seed=s, episodes=(1, 2)) for s in (0, 1)])[3]
+
+
 def test_traced_augmentation_strength_is_the_static_one():
     images = np.random.default_rng(0).integers(0, 255, (3, 2, 3, 8, 16, 3), dtype=np.uint8)
     key = jax.random.PRNGKey(3)
@@ -238,6 +254,38 @@ def test_replicas_split_over_two_devices(tmp_path):
     np.testing.assert_allclose(out["2"]["loss"], out["1"]["loss"], rtol=1e-5)
 
 
+def script():
+    """experiments/train_act.py as a module."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("train_act", ROOT / "experiments" / "train_act.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_train_act_replicas_end_to_end(tmp_path):
+    """train_act.py --replicas 2 --vary: OUT/replica{r} hold runs of their own values; --resume continues them."""
+    data = tmp_path / "data"
+    w = datasets.DatasetWriter(data, {"task": "synthetic"})
+    w.add(*datasets.synthetic(6, t_max=40, state_dim=7))
+    w.close()
+    flags = ["--data", str(data), "--out", str(tmp_path / "out"), "--preset", "tiny", "--state-only", "--steps", "4",
+             "--batch", "8", "--log-every", "2", "--ckpt-every", "2", "--warmup", "1", "--no-progress",
+             "--replicas", "2", "--vary", "lr=1e-3,2e-3", "--vary", "episodes=0:3,3:6", "--seed", "5"]
+    script().main(flags + ["--stop-at", "2"])
+    state = jax.device_get(script().main(flags + ["--resume"]))
+    for r in range(2):
+        out = tmp_path / "out" / f"replica{r}"
+        meta = json.loads((out / "config.json").read_text())["config"]
+        assert meta["optim"]["lr"] == [1e-3, 2e-3][r] and meta["train"]["seed"] == 5 + r
+        assert json.loads((out / replicas.INFO).read_text())["episodes"] == [[0, 3], [3, 6]][r]
+        assert [x["step"] for x in runlog.read_rows(out / "loss.csv")] == [1, 2, 3, 4]
+        assert checkpoint_step(out) == 4
+        params, _, _ = saved.load(out)
+        assert np.array_equal(params["head"]["w"], replicas.unstack(state, r).params["head"]["w"])
+
+
 @pytest.mark.parametrize("flags, match", [
     (["--replicas", "0"], "argument --replicas: invalid int value: .0. .allowed: an integer >= 1."),
     (["--replicas", "3", "--vary", "lr=1e-4,2e-4"], "--vary lr=1e-4,2e-4: 2 value.s. for --replicas 3; expected 3"),
@@ -247,12 +295,8 @@ def test_replicas_split_over_two_devices(tmp_path):
     (["--vary", "lr=1e-4"], "--vary lr=1e-4: needs --replicas K"),
 ])
 def test_cli_refuses_bad_replica_flags_in_one_line(flags, match, tmp_path, capsys):
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("train_act", Path(__file__).parents[1] / "experiments" / "train_act.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
     with pytest.raises(SystemExit) as e:
-        script.main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "out"), *flags])
+        script().main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "out"), *flags])
     err = capsys.readouterr().err.strip().splitlines()
     assert e.value.code == 2 and len(err) >= 1
     import re
