@@ -497,20 +497,40 @@ def test_scanned_steps_equal_single_steps(tmp_path):
 
 @pytest.mark.slow
 def test_eval_hook_closed_loop_writes_eval_csv_and_keeps_the_best(tmp_path):
-    """A tiny state policy, 4 short closed-loop episodes every 2 steps: eval.csv, ckpt_best, the plot."""
-    from ptejax.closedloop import evaluate
+    """A tiny state policy, 4 short closed-loop episodes every 2 steps: eval.csv's counts and Wilson bounds are those
+    of the episodes it ran (rerun and counted here), ckpt_best holds the params of eval.csv's argmax, the plot."""
+    from ptejax.sim import env
+    from ptejax.pte import executor
+    from ptejax.closedloop import evaluate, rollout
 
     cfg = act.preset("tiny", state_dim=8, use_images=False)  # task single's state
     eps, lengths, seeds = datasets.synthetic(4, t_max=30, state_dim=8)
     ds = datasets.from_episodes(eps, lengths, seeds)
     eval_fn = evaluate.make_eval_fn("single", cfg, episodes=4, seed=0, max_seconds=0.25)
-    fit(ds, tmp_path / "run", cfg=cfg, stop_at=4, log_every=2, ckpt_every=2, eval_every=2, eval_fn=eval_fn)
+    evaluated = {}  # step -> (params, norm) the hook was given
+
+    def recording(params, cfg_, norm, step):
+        evaluated[step] = jax.device_get((params, norm))
+        return eval_fn(params, cfg_, norm, step)
+    fit(ds, tmp_path / "run", cfg=cfg, stop_at=4, log_every=2, ckpt_every=2, eval_every=2, eval_fn=recording)
     rows = runlog.read_rows(tmp_path / "run" / "eval.csv")
     assert [r["step"] for r in rows] == [2, 4] and all(r["episodes"] == 4 for r in rows)
-    assert all(0 <= r["success_lo"] <= r["success"] <= r["success_hi"] <= 1 for r in rows)
     params, best_cfg, _ = saved.load(tmp_path / "run" / saved.BEST)
+    world, ids = env.make(env.EnvConfig(task="single", max_seconds=0.25)), np.arange(4)
+    z = 1.959964  # the 97.5 % normal quantile
+    for r in rows:  # each row from the episodes it ran: rerun them (evaluation keys, conditions i % 4) and count
+        p, norm = evaluated[r["step"]]
+        out = rollout.policy_episodes(world, saved.spec(tmp_path / "run" / saved.BEST, cfg), p, norm,
+                                      keys.episodes("select", 0, ids), ids % 4, executor.lanes(np.zeros(4, int), 0.05),
+                                      world.cfg.max_steps)
+        k, n = int(np.asarray(out["success"]).sum()), 4
+        assert (r["successes"], r["success"]) == (k, k / n)
+        centre, half = (k + z * z / 2) / (n + z * z), z * np.sqrt(k * (n - k) / n + z * z / 4) / (n + z * z)
+        np.testing.assert_allclose([r["success_lo"], r["success_hi"]], [centre - half, centre + half], atol=1e-4)
+    best = max(range(len(rows)), key=lambda i: (rows[i]["success"], i))  # the argmax of eval.csv, ties: the later
     meta = checkpoint.read(tmp_path / "run" / saved.BEST)[1]
-    assert best_cfg == cfg and meta["step"] == 4 and meta["eval"]["episodes"] == 4  # ties keep the later step
+    assert best_cfg == cfg and meta["step"] == rows[best]["step"] and meta["eval"]["episodes"] == 4
+    jax.tree.map(np.testing.assert_array_equal, jax.device_get(params), evaluated[rows[best]["step"]][0])
     assert (tmp_path / "run" / "loss.png").stat().st_size > 1000
     with pytest.raises(ValueError, match="multiple of 4"):
         evaluate.closed_loop(None, None, params, None, 6, 0, 5)
