@@ -39,9 +39,6 @@ def parse(argv=None):
     p.add_argument("--t-max", type=cli.int_at_least(1), default=120)
     p.add_argument("--out", default=None, help="JSON path (default: results/bench_replicas/<preset>_b<batch>.json)")
     args = p.parse_args(argv)
-    for name in ("batch", "steps", "warmup", "steps_per_call", "episodes", "t_max"):
-        if getattr(args, name) < 1:
-            p.error(f"--{name.replace('_', '-')} {getattr(args, name)}: expected an integer >= 1")
     try:
         args.ks = [int(k) for k in args.ks.split(",")]
     except ValueError:

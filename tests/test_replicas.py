@@ -152,6 +152,16 @@ def test_a_diverging_replica_stops_alone(ds, runs, tmp_path):
     assert [r["loss"] for r in good] == [r["loss"] for r in runlog.read_rows(runs[0] / "r0" / "loss.csv")]
 
 
+@pytest.mark.slow
+def test_scanned_replica_steps_follow_the_one_step_program(ds, runs, tmp_path):
+    """steps_per_call=2 (a lax.scan inside the vmapped call): the same keys, the same losses."""
+    fit_replicas(ds, tmp_path, tcfg=dataclasses.replace(TCFG, steps_per_call=2))
+    for r in range(2):
+        a, b = (runlog.read_rows(d / f"r{r}" / "loss.csv") for d in (runs[0], tmp_path))
+        assert [x["step"] for x in b] == list(range(1, 9))
+        np.testing.assert_allclose([x["loss"] for x in b], [x["loss"] for x in a], rtol=1e-5)
+
+
 def checkpoint_step(out):
     """The step of out's latest checkpoint, or None."""
     path = out / saved.CKPT
