@@ -6,7 +6,8 @@
 Each row times replicas.jit_replica_steps (the step train_act.py --replicas K runs) on K stacked states of
 seeds 0..K-1 and K lrs, data synthetic episodes on the device sampled inside the step as in training; the
 "single" row is train.jit_train_step, one policy as train_act.py trains it without --replicas. Lowering +
-compilation is timed apart from stepping (warmup calls untimed). samples/s = K x batch x steps / time;
+compilation is timed apart from stepping (warmup calls untimed; a cold compile only where JAX's persistent
+cache, JAX_COMPILATION_CACHE_DIR, does not hold the program yet). samples/s = K x batch x steps / time;
 `vs_single` is that over the single run's. Writes results/bench_replicas/<preset>_b<batch>[_bf16].json.
 """
 
