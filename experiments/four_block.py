@@ -29,16 +29,22 @@ from ptejax.closedloop import rollout_metrics, sweep
 from ptejax.studies import four_block as fb
 
 
+PLAN_STREAM = 0x9A1  # the demonstrator's plan key: folded from the episode's key, apart from its reset's draws
+
+
 def run_expert(episodes: int, seed: int, batch: int, mcfg: metrics.MetricsConfig,
                seconds: float | None, block_order: str = "visual") -> tuple[dict, float]:
-    """The demonstrator on episodes 0..episodes-1 (its own key convention), with failure records."""
+    """The demonstrator on episodes 0..episodes-1, reset where the policy's episodes reset (the same resets, so
+    the speed-up compares like with like), its plans keyed apart; with failure records."""
     sys_ = env.make(env.EnvConfig(task="four", max_seconds=seconds, block_order=block_order))
     ecfg = expert.ExpertConfig.for_task("four")
     ep = np.arange(episodes)
-    run = lambda k, c: rollout_metrics.expert_episodes(sys_, jnp.asarray(k), jnp.asarray(c), sys_.cfg.max_steps,
-                                                       ecfg, mcfg)
+    resets = np.asarray(sweep.episode_keys(seed, ep))  # the policy's episode keys (rollout.init resets from them)
+    plans = np.asarray(jax.vmap(lambda k: jax.random.fold_in(k, PLAN_STREAM))(resets))  # apart from what reset draws
+    run = lambda kr, c: rollout_metrics.expert_episodes(sys_, jnp.asarray(kr[:, 1]), jnp.asarray(c), sys_.cfg.max_steps,
+                                                        ecfg, mcfg, reset_keys=jnp.asarray(kr[:, 0]))
     t0 = time.time()
-    out = fb.batched(run, episodes, batch, np.asarray(sweep.episode_keys(seed + 1, ep)), ep % 4)
+    out = fb.batched(run, episodes, batch, np.stack([resets, plans], axis=1), ep % 4)
     return out | {"episode": ep}, time.time() - t0
 
 

@@ -44,9 +44,13 @@ def _expert_step(world: env.World, mcfg: metrics.MetricsConfig, plan: expert.Pla
 
 
 def expert_episode(world: env.World, key, condition, steps: int, ecfg: expert.ExpertConfig,
-                   mcfg: metrics.MetricsConfig) -> dict:
-    """One demonstrator episode (the same keys give the same episode as rollout.expert_episode, DART too)."""
+                   mcfg: metrics.MetricsConfig, reset_key=None) -> dict:
+    """One demonstrator episode (the same keys give the same episode as rollout.expert_episode, DART too).
+
+    reset_key: reset from this key instead, as a policy episode of that key does (rollout.init), so the
+    demonstrator and a policy are timed on the same resets; the plan still comes from `key`."""
     k_reset, k_plan = jax.random.split(key)
+    k_reset = k_reset if reset_key is None else reset_key
     state = env.reset(world, k_reset, condition)
     plan = expert.plan(world, state, k_plan, ecfg)
     noise = rollout.dart_noise(world, ecfg, k_plan, steps)  # (steps, 2, 6) or None
@@ -58,9 +62,12 @@ def expert_episode(world: env.World, key, condition, steps: int, ecfg: expert.Ex
 @functools.partial(jax.jit, static_argnames=("steps", "ecfg", "mcfg"))
 def expert_episodes(world: env.World, keys, conditions, steps: int,
                     ecfg: expert.ExpertConfig = expert.ExpertConfig(),
-                    mcfg: metrics.MetricsConfig = metrics.MetricsConfig()) -> dict:
-    """A batch of demonstrator episodes with failure records: keys (B, 2), conditions (B,)."""
-    return jax.vmap(lambda k, c: expert_episode(world, k, c, steps, ecfg, mcfg))(keys, conditions)
+                    mcfg: metrics.MetricsConfig = metrics.MetricsConfig(), reset_keys=None) -> dict:
+    """A batch of demonstrator episodes with failure records: keys (B, 2), conditions (B,); reset_keys (B, 2):
+    reset where policy episodes of these keys reset (expert_episode's reset_key), or None."""
+    if reset_keys is None:
+        return jax.vmap(lambda k, c: expert_episode(world, k, c, steps, ecfg, mcfg))(keys, conditions)
+    return jax.vmap(lambda k, c, r: expert_episode(world, k, c, steps, ecfg, mcfg, r))(keys, conditions, reset_keys)
 
 
 # ----------------------------------------------------------------------------- policy
