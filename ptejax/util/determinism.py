@@ -1,9 +1,8 @@
 """Deterministic GPU kernels for closed-loop evaluation: an episode's outcome should not depend on its batch.
 
-On an H200 the same 200 camera-policy episodes (same resets, f = 0) succeeded 92.5 % with XLA's default
-GPU kernels and 96.5 % with `--xla_gpu_deterministic_ops=true`, the state policy's CPU figure on its
-own 200; the default runs alone had simulator errors (experiments/RESULTS.md, "2026-12-24, night").
-Kernels that accumulate in an order set by thread timing (atomic scatter-adds) give each lane
+XLA's default GPU kernels let the same episodes end differently in batches of another size, with
+simulator errors that the deterministic kernels and the CPU did not give (experiments/RESULTS.md,
+"2026-12-24, night", has the agreement measured). Kernels that accumulate in an order set by thread timing (atomic scatter-adds) give each lane
 different float noise, and contacts amplify it. XLA reads XLA_FLAGS when JAX starts its backend, so
 evaluation scripts call deterministic_gpu_ops() first thing in main(); PTEJAX_GPU_NONDETERMINISTIC=1
 keeps XLA's default kernels (to measure the difference).
