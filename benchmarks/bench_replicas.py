@@ -19,7 +19,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax.util import cli, io
+from ptejax.util import cli, cpu, io
 from ptejax.nn import optim
 from ptejax.data import datasets
 from ptejax.policies import act
@@ -65,6 +65,7 @@ def timed(call, state, calls, warmup):
 
 def main(argv=None):
     """Time each K and the single run; write and print the JSON."""
+    cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     args = parse(argv)
     cfg = act.preset(args.preset, use_images=False, state_dim=7, **act.runtime("fused", args.bf16))
     eps, lengths, seeds = datasets.synthetic(args.episodes, t_max=args.t_max, state_dim=7)
