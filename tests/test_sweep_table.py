@@ -82,7 +82,7 @@ def test_sweep_command_refuses_bad_flags_in_one_line():
     import sys
     from pathlib import Path
     root = Path(__file__).resolve().parent.parent
-    for flags, want in ((["--m", "nan"], "m = nan"), (["--f", "25"], "f = [25]"), (["--policy", "/nope"], "/nope")):
+    for flags, want in ((["--m", "nan"], "argument --m: invalid float value: 'nan'"), (["--f", "25"], "f = [25]"), (["--policy", "/nope"], "/nope")):
         res = subprocess.run([sys.executable, str(root / "experiments" / "sweep_f.py"), *flags], capture_output=True,
                              text=True, timeout=300, cwd=root)
         last = [l for l in res.stderr.splitlines() if "error" in l]
