@@ -32,7 +32,8 @@ class MLPChunk:
         return {"calls": jnp.zeros((), jnp.int32), "draw": jnp.zeros(())}
 
     def infer(self, params, norm, obs, state, *, key):
-        x = jnp.concatenate([obs["pose"][0], obs["pose"][1], (obs["state"][1] - norm["mean"]) / norm["std"]])
+        speed = 50.0 * (obs["pose"][1] - obs["pose"][0])  # scaled up: the arms move ~mm a step
+        x = jnp.concatenate([obs["pose"][1], speed, (obs["state"][1] - norm["mean"]) / norm["std"]])
         h = jnp.tanh(x @ params["w1"] + params["b1"])
         chunk = obs["pose"][1] + 0.02 * jnp.tanh(h @ params["w2"]).reshape(self.chunk, 26)
         return chunk, {"calls": state["calls"] + 1, "draw": jax.random.uniform(key)}
@@ -43,7 +44,7 @@ base.register("mlp_chunk_test", MLPChunk)
 
 def mlp_reference(params, norm, prev, cur, k):
     """MLPChunk's chunk in NumPy, from the two observation steps."""
-    x = np.concatenate([prev["pose"], cur["pose"], (cur["state"] - norm["mean"]) / norm["std"]])
+    x = np.concatenate([cur["pose"], 50.0 * (cur["pose"] - prev["pose"]), (cur["state"] - norm["mean"]) / norm["std"]])
     h = np.tanh(x @ params["w1"] + params["b1"])
     return cur["pose"] + 0.02 * np.tanh(h @ params["w2"]).reshape(k, 26)
 
