@@ -116,7 +116,7 @@ def parse(argv=None):
                    help="train K policies as one vmapped program, into OUT/replica0 .. OUT/replica{K-1}; replica r "
                         "runs seed --seed + r unless --vary seed=... gives the seeds")
     p.add_argument("--vary", action="append", default=[], metavar="NAME=V1,...,VK",
-                   help=f"with --replicas K: one value per replica, comma-separated, for NAME in {', '.join(VARY)} "
+                   help=f"with --replicas K: one value per replica, comma-separated, for NAME in {', '.join(replicas.VARY)} "
                         "(episodes: FIRST:END or N for the first N); repeat for several names; the rest from the flags")
     return p, p.parse_args(argv)
 
@@ -166,15 +166,6 @@ def run_configs(args):
     return ocfg, tcfg
 
 
-def episode_range(text: str) -> tuple:
-    """'FIRST:END' -> (FIRST, END); 'N' -> (0, N)."""
-    first, sep, end = text.rpartition(":")
-    return (int(first), int(end)) if sep else (0, int(end))
-
-
-VARY = {"seed": int, "lr": float, "kl-weight": float, "dropout": float, "aug-shift": int, "episodes": episode_range}
-
-
 def replica_list(args, ocfg, tcfg) -> list | None:
     """--replicas K and --vary as K replicas.Replica (None without --replicas); ValueError names a bad one."""
     if args.replicas is None:
@@ -182,20 +173,7 @@ def replica_list(args, ocfg, tcfg) -> list | None:
             raise ValueError(f"--vary {args.vary[0]}: needs --replicas K")
         return None
     k = args.replicas
-    if k < 1:
-        raise ValueError(f"--replicas {k}: expected an integer >= 1")
-    values = {"seed": [args.seed + r for r in range(k)]}
-    for item in args.vary:
-        name, sep, text = item.partition("=")
-        if not sep or name not in VARY:
-            raise ValueError(f"--vary {item!r}: expected NAME=V1,...,V{k} with NAME one of {', '.join(VARY)}")
-        parts = text.split(",")
-        if len(parts) != k:
-            raise ValueError(f"--vary {name}={text}: {len(parts)} value(s) for --replicas {k}; expected {k}")
-        try:
-            values[name] = [VARY[name](v) for v in parts]
-        except ValueError:
-            raise ValueError(f"--vary {name}={text}: expected {k} values of type {VARY[name].__name__}") from None
+    values = replicas.parse_vary(k, args.seed, args.vary)
     if "lr" in values:
         values["lr"] = [optim.scale_lr(lr, args.batch, args.lr_ref_batch, args.lr_scale) for lr in values["lr"]]
     reps = [replicas.Replica(**{n.replace("-", "_"): v[r] for n, v in values.items()}) for r in range(k)]

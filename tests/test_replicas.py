@@ -264,13 +264,11 @@ def test_replicas_split_over_two_devices(tmp_path):
     np.testing.assert_allclose(out["2"]["loss"], out["1"]["loss"], rtol=1e-5)
 
 
-def script():
-    """experiments/train_act.py as a module."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("train_act", ROOT / "experiments" / "train_act.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def train_act(flags):
+    """experiments/train_act.py FLAGS in a fresh process (tests import the package, never a script)."""
+    res = subprocess.run([sys.executable, str(ROOT / "experiments" / "train_act.py"), *flags], cwd=ROOT,
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
 
 
 @pytest.mark.slow
@@ -283,8 +281,9 @@ def test_train_act_replicas_end_to_end(tmp_path):
     flags = ["--data", str(data), "--out", str(tmp_path / "out"), "--preset", "tiny", "--state-only", "--steps", "4",
              "--batch", "8", "--log-every", "2", "--ckpt-every", "2", "--warmup", "1", "--no-progress",
              "--replicas", "2", "--vary", "lr=1e-3,2e-3", "--vary", "episodes=0:3,3:6", "--seed", "5"]
-    script().main(flags + ["--stop-at", "2"])
-    state = jax.device_get(script().main(flags + ["--resume"]))
+    train_act(flags + ["--stop-at", "2"])
+    train_act(flags + ["--resume"])
+    heads = []
     for r in range(2):
         out = tmp_path / "out" / f"replica{r}"
         meta = json.loads((out / "config.json").read_text())["config"]
@@ -293,21 +292,34 @@ def test_train_act_replicas_end_to_end(tmp_path):
         assert [x["step"] for x in runlog.read_rows(out / "loss.csv")] == [1, 2, 3, 4]
         assert checkpoint_step(out) == 4
         params, _, _ = saved.load(out)
-        assert np.array_equal(params["head"]["w"], replicas.unstack(state, r).params["head"]["w"])
+        heads.append(np.asarray(params["head"]["w"]))
+    assert not np.array_equal(heads[0], heads[1])  # two seeds, two lrs, two episode ranges: two policies
 
 
-@pytest.mark.parametrize("flags, match", [
-    (["--replicas", "0"], "argument --replicas: invalid int value: .0. .allowed: an integer >= 1."),
-    (["--replicas", "3", "--vary", "lr=1e-4,2e-4"], "--vary lr=1e-4,2e-4: 2 value.s. for --replicas 3; expected 3"),
-    (["--replicas", "2", "--vary", "momentum=1,2"], "--vary 'momentum=1,2': expected NAME=V1,...,V2 with NAME one of"),
-    (["--replicas", "2", "--vary", "seed=0,x"], "--vary seed=0,x: expected 2 values of type int"),
-    (["--replicas", "2", "--vary", "lr=1e-4,-1"], "lr=-1.0: expected a finite number > 0"),
-    (["--vary", "lr=1e-4"], "--vary lr=1e-4: needs --replicas K"),
+@pytest.mark.parametrize("k, items, match", [
+    (0, [], "--replicas 0: expected an integer >= 1"),
+    (3, ["lr=1e-4,2e-4"], "--vary lr=1e-4,2e-4: 2 value.s. for --replicas 3; expected 3"),
+    (2, ["momentum=1,2"], "--vary 'momentum=1,2': expected NAME=V1,...,V2 with NAME one of"),
+    (2, ["seed=0,x"], "--vary seed=0,x: expected 2 values of type int"),
 ])
-def test_cli_refuses_bad_replica_flags_in_one_line(flags, match, tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        script().main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "out"), *flags])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert e.value.code == 2 and len(err) >= 1
+def test_bad_replica_values_are_one_clear_line(k, items, match):
+    with pytest.raises(ValueError, match=match):
+        replicas.parse_vary(k, 0, items)
+
+
+def test_vary_values_and_default_seeds():
+    assert replicas.parse_vary(2, 5, ["lr=1e-4,2e-4", "episodes=0:3,4"]) == {
+        "seed": [5, 6], "lr": [1e-4, 2e-4], "episodes": [(0, 3), (0, 4)]}
+
+
+@pytest.mark.slow
+def test_cli_refuses_bad_replica_flags_in_one_line(tmp_path):
+    """The script: argparse's range, a negative lr and --vary without --replicas, each one line and exit 2."""
     import re
-    assert re.search(match, err[-1]), err[-1]
+    for flags, match in ((["--replicas", "0"], "argument --replicas: invalid int value: .0. .allowed: an integer >= 1."),
+                         (["--replicas", "2", "--vary", "lr=1e-4,-1"], "lr=-1.0: expected a finite number > 0"),
+                         (["--vary", "lr=1e-4"], "--vary lr=1e-4: needs --replicas K")):
+        res = subprocess.run([sys.executable, str(ROOT / "experiments" / "train_act.py"), "--data", str(tmp_path / "none"),
+                              "--out", str(tmp_path / "out"), *flags], cwd=ROOT, capture_output=True, text=True, timeout=300)
+        err = res.stderr.strip().splitlines()
+        assert res.returncode == 2 and err and re.search(match, err[-1]), res.stderr[-500:]

@@ -274,3 +274,31 @@ def fit(ds, cfg, ocfg, tcfg, replicas, out_dirs, *, resume=False, stop_at=None, 
             f"replica {r} ({outs[r]}): loss {b['loss']} / grad norm {b['grad_norm']} at step {b['step']}, stopped "
             f"with its last finite checkpoint" for r, b in sorted(stopped.items())))
     return state
+
+
+def episode_range(text: str) -> tuple:
+    """'FIRST:END' -> (FIRST, END); 'N' -> (0, N)."""
+    first, sep, end = text.rpartition(":")
+    return (int(first), int(end)) if sep else (0, int(end))
+
+
+VARY = {"seed": int, "lr": float, "kl-weight": float, "dropout": float, "aug-shift": int, "episodes": episode_range}
+
+
+def parse_vary(k: int, seed: int, items) -> dict:
+    """{name: K values} from --vary NAME=V1,...,VK items (replica r's seed defaults to seed + r); ValueError names a bad one."""
+    if k < 1:
+        raise ValueError(f"--replicas {k}: expected an integer >= 1")
+    values = {"seed": [seed + r for r in range(k)]}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in VARY:
+            raise ValueError(f"--vary {item!r}: expected NAME=V1,...,V{k} with NAME one of {', '.join(VARY)}")
+        parts = text.split(",")
+        if len(parts) != k:
+            raise ValueError(f"--vary {name}={text}: {len(parts)} value(s) for --replicas {k}; expected {k}")
+        try:
+            values[name] = [VARY[name](v) for v in parts]
+        except ValueError:
+            raise ValueError(f"--vary {name}={text}: expected {k} values of type {VARY[name].__name__}") from None
+    return values
