@@ -191,7 +191,9 @@ def test_command_line_flags_build_the_config():
                                                     "--dart-pos", "0.01"]))
     assert c == dataclasses.replace(expert.ExpertConfig.classic("four"), grasp_dwell=0.4, dart_pos=0.01)
     assert expert.from_arguments("single", p.parse_args([])) == expert.ExpertConfig()
-    with pytest.raises(ValueError, match="dart_tau=-1.0"):
-        expert.from_arguments("single", p.parse_args(["--dart-tau", "-1"]))
+    with pytest.raises(SystemExit):  # the flag's declared range refuses it while parsing (cli.positive)
+        p.parse_args(["--dart-tau", "-1"])
+    with pytest.raises(ValueError, match="dart_tau=-1.0"):  # and the config itself, for values from elsewhere
+        expert.ExpertConfig(dart_tau=-1.0)
     with pytest.raises(ValueError, match="demonstrator='human'"):
         expert.ExpertConfig.for_task("single", "human")
