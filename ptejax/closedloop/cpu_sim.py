@@ -6,13 +6,15 @@ policy and ensembler on the accelerator, brings the action back to the host and 
 with the pose controller in NumPy. Same scene XML, same solver options, same controller law and
 limits as ptejax.sim.env (control.py is the JAX version; `arm_step` here is an independent NumPy port,
 which the tests compare step by step). MJX-only options (the broadphase cap, the contact-point cap)
-do not exist in the C simulator. Observations: the pose and the privileged state; images are not
-rendered here (a state policy is what this baseline runs).
+do not exist in the C simulator. Observations: the pose and the privileged state; for an image policy
+the images are drawn by OUR renderer (ptejax.sim.render, env.render_images) from the C simulator's
+kinematics, with JAX on the host CPU (`cpu_world`), as a user without a batched simulator would render.
 """
 from __future__ import annotations
 
 import dataclasses
 import functools
+import types
 
 import jax
 import mujoco
@@ -130,8 +132,38 @@ def step(sim: Sim, action: np.ndarray) -> None:
 
 # ----------------------------------------------------------------------------- observation (NumPy)
 
-def observe(sim: Sim) -> dict:
-    """As env.observe without images: pose (26,) and the privileged state (S,), float32."""
+def cpu_world(world: env.World) -> env.World:
+    """The World on the host CPU, for render_images: the images are drawn there, not on the accelerator."""
+    return jax.device_put(world, jax.devices("cpu")[0])
+
+
+@functools.partial(jax.jit, static_argnames=("hw", "supersample"))
+def _render(world, frames: dict, block_color, swapped, lights_off, hw, supersample):
+    # env.render_images reads only these fields of a State (and its data's kinematics): no whole mjx.Data to build
+    state = types.SimpleNamespace(data=types.SimpleNamespace(**frames), block_color=block_color, swapped=swapped,
+                                  lights_off=lights_off)
+    return env.render_images(world, state, hw, supersample)
+
+
+def render_images(world: env.World, sim: Sim) -> np.ndarray:
+    """The env's three stereo pairs (3, H, 2W, 3) uint8 of the C simulation, drawn by env.render_images with JAX
+    on the device `world` lives on (cpu_world: the host CPU), at world.cfg's image_hw and supersample."""
+    if world.cfg.image_hw is None:
+        raise ValueError("render_images: the world renders no images (its EnvConfig has image_hw=None)")
+    if sim.model.ngeom != world.model.ngeom:  # another scene: its geoms would be drawn as the world's
+        raise ValueError(f"render_images: the C model has {sim.model.ngeom} geoms, the world {world.model.ngeom}")
+    d, dev = sim.data, next(iter(world.rgba.devices()))
+    frames = {k: np.asarray(getattr(d, k), np.float32) for k in ("geom_xpos", "cam_xpos")}
+    frames |= {k: np.asarray(getattr(d, k), np.float32).reshape(-1, 3, 3) for k in ("geom_xmat", "cam_xmat")}
+    put = lambda x: jax.device_put(x, dev)
+    img = _render(world, jax.tree.map(put, frames), put(np.asarray(sim.block_color)), put(np.asarray(sim.swapped)),
+                  put(np.asarray(sim.lights_off)), tuple(world.cfg.image_hw), world.cfg.image_supersample)
+    return np.asarray(img)
+
+
+def observe(sim: Sim, world: env.World | None = None) -> dict:
+    """As env.observe: pose (26,) and the privileged state (S,), float32, and, given a `world` whose EnvConfig
+    renders images (cpu_world of the env's), the images (3, H, 2W, 3) uint8 (render_images)."""
     d, idx = sim.data, sim.idx
     grip = np.array([1.0 - d.qpos[list(f)].mean() / scene.FINGER_OPEN for f in idx.finger_qpos])
     arms = [np.concatenate([d.site_xpos[s], d.site_xmat[s].reshape(3, 3).T.reshape(9), [grip[a]]])
@@ -142,7 +174,10 @@ def observe(sim: Sim) -> dict:
     blocks = np.concatenate([pos, np.cos(2 * yaw)[:, None], np.sin(2 * yaw)[:, None],
                              (sim.block_color == env.BLUE)[:, None]], axis=1)
     state = np.concatenate([blocks.ravel(), [float(sim.swapped), float(sim.lights_off)]])
-    return {"pose": np.concatenate(arms).astype(np.float32), "state": state.astype(np.float32)}
+    obs = {"pose": np.concatenate(arms).astype(np.float32), "state": state.astype(np.float32)}
+    if world is not None and world.cfg.image_hw is not None:
+        obs["images"] = render_images(world, sim)
+    return obs
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -155,18 +190,20 @@ def policy_action(spec, params, norm, lane, sel, state, prev: dict, cur: dict, k
     return sel, state, action, ok
 
 
-def run_policy(sim: Sim, spec, params, norm, lane, steps: int, key=None) -> dict:
+def run_policy(sim: Sim, spec, params, norm, lane, steps: int, key=None, render: env.World | None = None) -> dict:
     """`steps` closed-loop control steps of the policy `spec` (a base.Policy), one at a time, the action brought to
-    the host each step; key: the policy's PRNG stream (each step's key: fold_in(key, t)), default PRNGKey(0)."""
-    if "images" in spec.reads:
-        raise ValueError("the C-simulator baseline renders no images: use a state policy (use_images=False)")
+    the host each step; key: the policy's PRNG stream (each step's key: fold_in(key, t)), default PRNGKey(0);
+    render: the World that draws the images an image policy reads (cpu_world(env.make(its EnvConfig)))."""
+    if "images" in spec.reads and (render is None or render.cfg.image_hw is None):
+        raise ValueError("run_policy: the policy reads images; pass render=cpu_world(world) of an env that renders them")
     base.check(spec)
     key = jax.random.PRNGKey(0) if key is None else key
     pick = lambda o: base.view(o, spec.reads)
-    sel, state, prev, ok = executor.init(spec.chunk), spec.init_state(sim.cfg), pick(observe(sim)), True
+    world = render if "images" in spec.reads else None  # render only what the policy reads
+    sel, state, prev, ok = executor.init(spec.chunk), spec.init_state(sim.cfg), pick(observe(sim, world)), True
     for t in range(steps):
-        cur = pick(observe(sim))
+        cur = pick(observe(sim, world))
         sel, state, a, good = policy_action(spec, params, norm, lane, sel, state, prev, cur, jax.random.fold_in(key, t))
         step(sim, np.asarray(a))  # the host round trip a robot loop has
         prev, ok = cur, ok and bool(good)
-    return {"obs": observe(sim), "ok": ok}
+    return {"obs": observe(sim, world), "ok": ok}
