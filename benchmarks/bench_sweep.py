@@ -1,17 +1,20 @@
 """Closed-loop control steps per second of the whole f-sweep against the C-simulator loop, on 1 and N processes.
 
-    python benchmarks/bench_sweep.py --policy assets/policy --lanes 1000 --steps 300 --seq-steps 300
-    python benchmarks/bench_sweep.py --preset small --images --lanes 1000 --steps 300 --seq-steps 300  # random weights
+    python benchmarks/bench_sweep.py --policy assets/policy --lanes 1000 --steps 300 --seq-steps 300 \
+        --out runs/bench_sweep_state.json
+    python benchmarks/bench_sweep.py --preset small --images --lanes 1000 --steps 300 --seq-steps 300 \
+        --out runs/bench_sweep_images.json  # random weights: the speed of a camera policy, not its success
 
-On a GPU host (one card) these two commands give the four ratios of each policy; add `--procs N` to
-set the process count (default: os.cpu_count(), as many processes as the host has cores).
+On a GPU host (one card, no JAX_COMPILATION_CACHE_DIR set) these two commands give the four ratios of
+the state and of the image policy; `--procs N` sets the process count (default: os.cpu_count(), as many
+processes as the host has cores). CPU smoke: `--lanes 4 --steps 5 --seq-steps 5 --procs 2`.
 
 The sweep is rollout.policy_episodes: ONE jitted program over (f, episode) lanes, sharded over the
 local devices. It is set against the "C simulator" loop (how ACT's own evaluation runs, how a user
 without a batched simulator runs ours): MuJoCo's C simulator on the CPU with the pose controller in
 NumPy (ptejax.closedloop.cpu_sim.run_policy), one episode at a time in a Python loop, the policy and
 ensembler called on the device each step and the action brought back to the host. For an image policy
-the C loop's images are drawn by OUR renderer (ptejax.sim.render via cpu_sim.render_images) with JAX on
+the C loop's images are drawn by ptejax's own renderer (ptejax.sim.render via cpu_sim.render_images) with JAX on
 the host CPU from the C simulator's kinematics; MuJoCo's own renderer is not used.
 
 The C loop runs (1) in one process and (2) in --procs processes at once (multiprocessing "spawn", each
@@ -22,8 +25,7 @@ its compile is the difference. Four ratios, each for the sweep's own job (lanes 
 steps): run only = sweep steps/s over the C loop's warm steps/s; with compile = (the slowest
 process's compile + the job at the C loop's warm rate) over the sweep's first call (compile + run).
 A third, smaller baseline, "MJX batch 1", is the same Python loop with the env in MJX on the device.
-Run it without JAX_COMPILATION_CACHE_DIR: with a persistent cache the compiles may be cache hits (the
-JSON records it).
+With a persistent compilation cache the compiles may be cache hits: the JSON records JAX_COMPILATION_CACHE_DIR.
 """
 from __future__ import annotations
 

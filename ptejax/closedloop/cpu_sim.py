@@ -7,7 +7,7 @@ with the pose controller in NumPy. Same scene XML, same solver options, same con
 limits as ptejax.sim.env (control.py is the JAX version; `arm_step` here is an independent NumPy port,
 which the tests compare step by step). MJX-only options (the broadphase cap, the contact-point cap)
 do not exist in the C simulator. Observations: the pose and the privileged state; for an image policy
-the images are drawn by OUR renderer (ptejax.sim.render, env.render_images) from the C simulator's
+the images are drawn by ptejax's own renderer (ptejax.sim.render, env.render_images) from the C simulator's
 kinematics, with JAX on the host CPU (`cpu_world`), as a user without a batched simulator would render.
 """
 from __future__ import annotations
