@@ -18,9 +18,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from ptejax.util import cli
-
 import numpy as np
+
+from ptejax.util import cli
 
 LANES = 8  # (f, episode) lanes of the sweep check
 STEPS = 10  # control steps per episode (0.5 s: the arms move, differently per lane)
