@@ -277,10 +277,10 @@ def run_script(*argv, timeout=300):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("flags,match", [(["--lr", "nan"], "lr=nan: expected a finite number > 0"),
-                                         (["--batch", "0"], "batch=0: expected an integer >= 1"),
-                                         (["--steps", "-5"], "steps=-5: expected an integer >= 1"),
-                                         (["--log-every", "0"], "log_every=0"), (["--ckpt-every", "0"], "ckpt_every=0")])
+@pytest.mark.parametrize("flags,match", [(["--lr", "nan"], "argument --lr: invalid float value: 'nan' (allowed: a finite number > 0)"),
+                                         (["--batch", "0"], "argument --batch: invalid int value: '0' (allowed: an integer >= 1)"),
+                                         (["--steps", "-5"], "argument --steps: invalid int value: '-5' (allowed: an integer >= 1)"),
+                                         (["--log-every", "0"], "argument --log-every"), (["--ckpt-every", "0"], "argument --ckpt-every")])
 def test_cli_refuses_bad_flags_in_one_line(tmp_path, flags, match):
     code, err = run_script("--data", str(tmp_path / "nodata"), "--out", str(tmp_path / "run"), *flags)
     assert code == 2 and match in err.strip().splitlines()[-1], err[-2000:]

@@ -196,10 +196,11 @@ def _weights(live, m, newest_first: bool):
     j = jnp.arange(live.shape[-1])
     count = jnp.sum(live, axis=-1, keepdims=True)  # (..., 1)
     i = j if newest_first else count - 1 - j  # live entries are the ages 0..count-1
-    # exp(-m*i - max_i(-m*i)) as exp(-|m| * distance from the heaviest end): the exponent is <= 0 and
-    # never inf - inf, so any finite m (even -1e38, where -m*i overflows) gives finite weights, one of them 1.
-    dist = jnp.where(m >= 0, i, count - 1 - i)
-    return jnp.where(live, jnp.exp(-jnp.abs(m) * dist), 0)
+    # exp(-m*i - max_i(-m*i)): the largest live exponent is 0 (at i = 0 for m >= 0, at i = count-1 for m < 0), so
+    # for m < 0 write it as m*(count-1-i), which never forms -m*i: any finite m (even -1e38, where -m*i overflows
+    # and inf - inf gave NaN) gives finite weights, one of them 1; m >= 0 keeps the exponent -m*i as it was.
+    z = jnp.where(live, jnp.where(m >= 0, -m * i, m * (count - 1 - i)), 0)
+    return jnp.where(live, jnp.exp(z), 0)
 
 
 def _broadcastable(x, batch_shape: tuple, name: str):
