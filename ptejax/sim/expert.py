@@ -131,7 +131,8 @@ def task_fields(task: str, demonstrator: str) -> dict:
     return fields
 
 
-FLAGS = (("grasp_pause", "s", "fixed extra wait at the grasp point before closing"),
+FLAGS = (("speed", "m/s", "mean TCP speed of the moves between contacts"),
+         ("grasp_pause", "s", "fixed extra wait at the grasp point before closing"),
          ("grasp_dwell", "s", "median dwell before closing (0: none)"),
          ("release_dwell", "s", "median dwell before opening (0: none)"),
          ("dwell_sigma", "", "log-std of the dwells (0: the median every time)"),
@@ -146,7 +147,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--demonstrator", default="teleop", choices=DEMONSTRATORS,
                    help="teleop: random dwells at grasps and releases (default); classic: the earlier one, none")
     for name, unit, what in FLAGS:
-        g.add_argument("--" + name.replace("_", "-"), type=cli.positive() if name == "dart_tau" else cli.nonneg(), default=None,
+        g.add_argument("--" + name.replace("_", "-"), type=cli.positive() if name in ("speed", "dart_tau") else cli.nonneg(), default=None,
                        help=f"{what} ({unit + ', ' if unit else ''}default: the demonstrator's)")
 
 
