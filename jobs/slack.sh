@@ -9,7 +9,7 @@
 #   DEMOS=8 STEPS=20 EPISODES=4 F="0 5" REP_KS=1,2 SLACK=600 DEADLINE=5000 OUT=/tmp/sl R=/tmp/sl/r bash jobs/slack.sh   (CPU check)
 set -uo pipefail
 R=${R:-results/slack}; . jobs/lib.sh
-SPEEDS=${SPEEDS:-results/slack/equal_time_single.json}; DEMOS=${DEMOS:-1000}; DSEED=${DSEED:-4}
+SPEEDS=${SPEEDS:-results/slack/h100_dwells_equal_time_2026-12-24/equal_time_single.json}; DEMOS=${DEMOS:-1000}; DSEED=${DSEED:-4}
 STEPS=${STEPS:-8000}; TRAIN_S=${TRAIN_S:-150}; EPISODES=${EPISODES:-100}; F=${F:-0 5 10 15 20}; REP_KS=${REP_KS:-1,2,4,8}; SLACK=${SLACK:-0}
 mapfile -t ROWS < <(python -c "import json; [print(r['dwell_s'], r['speed']) for r in json.load(open('$SPEEDS'))['dwells']]")
 K=${#ROWS[@]}; srcs=(); ranges=(); seeds=()

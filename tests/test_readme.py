@@ -64,37 +64,40 @@ def test_readme_figures_are_the_assets_own():
 def test_a_planted_figure_is_caught():
     """The check itself: a changed figure, a figure moved away from its asset, a figure beside two assets."""
     readme = (ROOT / "README.md").read_text()
-    assert "96.3 % [93.9, 97.7]" in readme and "| 0 | 7.16 s, 95 % [89, 98]" in readme
-    assert disagreements(readme.replace("96.3 % [93.9, 97.7]", "96.4 % [93.9, 97.7]"), asset_readme)
-    assert disagreements(readme.replace("| 0 | 7.16 s, 95 % [89, 98]", "| 0 | 7.16 s, 96 % [89, 98]"), asset_readme)
-    assert disagreements("A figure alone: 96.3 % [93.9, 97.7].", asset_readme)
-    assert disagreements("`assets/policy` and `assets/policy_camera`: 96.3 % [93.9, 97.7].", asset_readme)
-    assert disagreements("`assets/policy_camera`: 96.3 % [93.9, 97.7].", asset_readme) == []
+    assert "92.8 % [90.5, 94.6]" in readme and "| 0 | 7.20 s, 88.5 % [83.3, 92.2]" in readme
+    assert disagreements(readme.replace("92.8 % [90.5, 94.6]", "92.9 % [90.5, 94.6]"), asset_readme)
+    assert disagreements(readme.replace("| 0 | 7.20 s, 88.5 % [83.3, 92.2]", "| 0 | 7.20 s, 88.6 % [83.3, 92.2]"), asset_readme)
+    assert disagreements("A figure alone: 92.8 % [90.5, 94.6].", asset_readme)
+    assert disagreements("`assets/policy` and `assets/policy_camera`: 92.8 % [90.5, 94.6].", asset_readme)
+    assert disagreements("`assets/policy_camera`: 92.8 % [90.5, 94.6].", asset_readme) == []
 
 
 def table1_mismatches(readme: str) -> list[str]:
-    """Table 1's success figures and times that its raw folder's table.csv (named under '## Table 1') does not give."""
+    """Table 1's success figures and times that its raw folder's pooled table.csv (named under '## Table 1') does not give."""
     section = readme[readme.index("## Table 1"):]
     section = section[:section.index("\n## ")]
     raw = re.search(r"Raw: `(results/[^`]+?)/?`", section).group(1)
     rows = {r.split("|")[1].strip(): r for r in section.splitlines() if re.match(r"\| \d+ \|", r)}
     bad = []
     for rec in csv.DictReader((ROOT / raw / "table.csv").open()):
-        pct = lambda k: f"{100 * float(rec[k]):.0f}"
-        fig = f"{pct('success')} % [{pct('success_lo')}, {pct('success_hi')}]"
-        time = f"{float(rec['time_mean_s']):.2f} s" if rec["time_mean_s"] else "—"
+        pct = lambda k: f"{100 * float(rec[k]):.1f}"
+        fig = f"{pct('success')} % [{pct('success_lo')}, {pct('success_hi')}], {pct('placed')} %"
+        time = f"{float(rec['time_success_s']):.2f} s" if rec["time_success_s"] else "—"
         cells = rows.get(rec["f"], "").split("|")
-        cell = cells[2] if rec["label"] == "basic" else cells[4] if len(cells) > 4 else ""
-        if not cell.strip().startswith(f"{time}, {fig}"):
-            bad.append(f"f = {rec['f']}, {rec['label']}: {raw}/table.csv gives {time}, {fig}; the README {cell.strip()!r}")
+        cell, t_all = (cells[2], cells[4]) if len(cells) > 4 else ("", "")
+        if not cell.strip() == f"{time}, {fig}" or t_all.strip() != f"{float(rec['time_all_s']):.2f} s":
+            bad.append(f"f = {rec['f']}: {raw}/table.csv gives {time}, {fig}; the README {cell.strip()!r}, {t_all.strip()!r}")
+    if len(rows) != sum(1 for _ in csv.DictReader((ROOT / raw / "table.csv").open())):
+        bad.append(f"the README's Table 1 has {len(rows)} rows, {raw}/table.csv another number")
     return bad
 
 
 def test_table1_is_its_raw_table():
     readme = (ROOT / "README.md").read_text()
     assert table1_mismatches(readme) == []
-    assert table1_mismatches(readme.replace("| 10 | 8.14 s, 52 % [42, 62]", "| 10 | 8.14 s, 53 % [42, 62]"))
-    assert table1_mismatches(readme.replace("6.82 s, 14 % [9, 22]", "6.80 s, 14 % [9, 22]"))
+    assert table1_mismatches(readme.replace("| 10 | 3.60 s, 90.0 % [85.1, 93.4]", "| 10 | 3.60 s, 90.1 % [85.1, 93.4]"))
+    assert table1_mismatches(readme.replace("2.43 s, 57.0 % [50.1, 63.7]", "2.40 s, 57.0 % [50.1, 63.7]"))
+    assert table1_mismatches(readme.replace("| 4.74 s |", "| 4.75 s |"))
 
 
 def test_readme_starts_with_the_two_commands():

@@ -323,3 +323,13 @@ def test_cli_refuses_bad_replica_flags_in_one_line(tmp_path):
                               "--out", str(tmp_path / "out"), *flags], cwd=ROOT, capture_output=True, text=True, timeout=300)
         err = res.stderr.strip().splitlines()
         assert res.returncode == 2 and err and re.search(match, err[-1]), res.stderr[-500:]
+
+
+@pytest.mark.slow
+def test_a_replica_checkpoint_records_its_episode_range(ds, tmp_path):
+    """A replica of a subset says which episodes it sampled (a merged dataset's part); a whole-data one says none."""
+    sub = [REPS[0], dataclasses.replace(REPS[1], episodes=(0, 3))]
+    fit_replicas(ds, tmp_path, sub, stop_at=2)
+    data = [json.loads((tmp_path / f"r{r}" / saved.CKPT).with_suffix(".json").read_text())["data"] for r in (0, 1)]
+    assert "episodes" not in data[0] and data[1]["episodes"] == [0, 3]
+    assert json.loads((tmp_path / "r1" / "config.json").read_text())["data"]["episodes"] == [0, 3]

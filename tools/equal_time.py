@@ -1,6 +1,6 @@
 """The move speed that gives each grasp/release dwell the same mean task time (ptejax/sim/pacing.py).
 
-    python tools/equal_time.py --task single --dwells 0 0.35 0.7 1.0 --out results/slack/equal_time_single.json
+    python tools/equal_time.py --task single --dwells 0 0.35 0.7 1.0 --out results/slack/h100_dwells_equal_time_2026-12-24/equal_time_single.json
 
 The target is the reference demonstrator's mean release time (the teleoperator-like default) over the
 first --resets demonstration layouts of --seed; each dwell (grasp and release medians alike, the

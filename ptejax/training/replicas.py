@@ -215,7 +215,7 @@ def fit(ds, cfg, ocfg, tcfg, replicas, out_dirs, *, resume=False, stop_at=None, 
     hypers = distributed.put_lanes(hypers, lanes)
     dev_ds = datasets.to_device(ds, whole)
     start, end = at[0], min(tcfg.steps, stop_at or tcfg.steps)
-    metas = [train.run_meta(*run, ds) for run in runs]
+    metas = [train.run_meta(*run, ds, r.episodes) for run, r in zip(runs, replicas)]
     fields = runlog.LOG_FIELDS + ("aux",) * bool(cfg.aux_state_weight)
     loss_logs, eval_logs, bests = [], [], []
     for out, meta, info in zip(outs, metas, infos):
@@ -263,7 +263,7 @@ def fit(ds, cfg, ocfg, tcfg, replicas, out_dirs, *, resume=False, stop_at=None, 
                 host = jax.device_get(state)
                 with sigterm_held():
                     for r in live:
-                        train.save_state(outs[r], unstack(host, r), *runs[r], ds)
+                        train.save_state(outs[r], unstack(host, r), *runs[r], ds, replicas[r].episodes)
             if timed_out:
                 log(f"time budget of {max_seconds:.0f} s reached at step {done}; checkpointed")
                 break

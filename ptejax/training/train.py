@@ -170,18 +170,21 @@ def init_state(key, cfg) -> TrainState:
 # ----------------------------------------------------------------------------- checkpoints
 
 
-def run_meta(cfg, ocfg, tcfg, ds) -> dict:
-    """JSON metadata describing a run: configs, normalisation stats, dataset identity."""
+def run_meta(cfg, ocfg, tcfg, ds, episodes=None) -> dict:
+    """JSON metadata describing a run: configs, normalisation stats, dataset identity (and the range
+    [first, end) of its episodes the run sampled, where it sampled a subset: a replica's)."""
+    data = {"fingerprint": ds.fingerprint, "config": ds.manifest.get("config", {})}
     return {"config": {"model": cfg.to_dict(), "optim": dataclasses.asdict(ocfg),
                        "train": dataclasses.asdict(tcfg)},
             "norm": datasets.norm_to_json(ds.norm),
-            "data": {"fingerprint": ds.fingerprint, "config": ds.manifest.get("config", {})}}
+            "data": data if episodes is None else {**data, "episodes": [int(e) for e in episodes]}}
 
 
-def save_state(out_dir, state, cfg, ocfg, tcfg, ds):
+def save_state(out_dir, state, cfg, ocfg, tcfg, ds, episodes=None):
     """Write the run's latest checkpoint atomically (params, optimiser state, step, meta)."""
     tree = {"params": state.params, "opt": state.opt}
-    checkpoint.save(Path(out_dir) / saved.CKPT, tree, {"step": int(state.opt.step), **run_meta(cfg, ocfg, tcfg, ds)})
+    meta = {"step": int(state.opt.step), **run_meta(cfg, ocfg, tcfg, ds, episodes)}
+    checkpoint.save(Path(out_dir) / saved.CKPT, tree, meta)
 
 
 def with_defaults(cls, stored: dict) -> dict:
