@@ -7,7 +7,7 @@
 # shipped four-block estimator and its track, and four_block.py at F (with the default teleoperator-like
 # demonstrator on the same resets for the speed-up), evaluation seed SEED.
 #   carry: [".whl"];  R=results/four_slack OUT=$OUT bash jobs/four_slack.sh
-#   DEMOS=4 DEMO_S=30 STEPS=4 BATCH=8 TRAIN_S=30 EVAL_EVERY=2 EVAL_EPISODES=4 EPISODES=2 F="0" EXPERT=2 EVAL_S=3 \
+#   DEMOS=4 DEMO_S=30 STEPS=20 BATCH=8 TRAIN_S=30 EVAL_EVERY=10 EVAL_EPISODES=4 EPISODES=2 F="0" EXPERT=2 EVAL_S=3 \
 #     SLACK=900 DEADLINE=5000 OUT=/tmp/fsl R=/tmp/fsl/r bash jobs/four_slack.sh   (CPU check)
 set -uo pipefail
 R=${R:-results/four_slack}; . jobs/lib.sh
@@ -15,7 +15,7 @@ DWELL=${DWELL:-0.6}; SPEED=${SPEED:-0.4728}; DEMOS=${DEMOS:-1000}; DSEED=${DSEED
 STEPS=${STEPS:-20000}; BATCH=${BATCH:-256}; TRAIN_S=${TRAIN_S:-200}; EVAL_EVERY=${EVAL_EVERY:-5000}
 EVAL_EPISODES=${EVAL_EPISODES:-64}; EPISODES=${EPISODES:-100}; F=${F:-0 10 13 16 19}; EXPERT=${EXPERT:-$EPISODES}
 EVAL_S=${EVAL_S:-60}; SEED=${SEED:-0}; SLACK=${SLACK:-0}
-run $(( 200 + SLACK )) python experiments/collect_demos.py --task four --episodes $DEMOS --batch $DEMOS --state-only \
+[ -f $R/demos/manifest.json ] || run $(( 200 + SLACK )) python experiments/collect_demos.py --task four --episodes $DEMOS --batch $DEMOS --state-only \
   --seed $DSEED --seconds $DEMO_S --grasp-dwell $DWELL --release-dwell $DWELL --speed $SPEED --out $R/demos
 [ -f $R/demos/manifest.json ] || { log "no demonstrations: stop"; exit 1; }
 run $(( TRAIN_S + 60 + SLACK )) python experiments/train_act.py --data $R/demos --out $R/train --preset small --state-only \
