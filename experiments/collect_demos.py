@@ -2,6 +2,7 @@
 
     python experiments/collect_demos.py --task single --episodes 1000 --out runs/demos_single
     python experiments/collect_demos.py --task single --episodes 64 --batch 16 --state-only --out /tmp/d
+    python experiments/collect_demos.py --task single --episodes 1000 --render-state --out runs/demos_single_rs
     python experiments/collect_demos.py --task four --episodes 240 --batch 120 --seconds 55 --out runs/demos_four
     python experiments/collect_demos.py --task single --demonstrator classic --out runs/demos_single_classic
     python experiments/collect_demos.py --task single --dart-pos 0.01 --dart-rot 0.05 --out runs/demos_single_dart
@@ -12,6 +13,8 @@ demonstrator's plan (it returns home after the release). Images are rendered at 
 resolution and stored as uint8 (see README: "Data" for the size trade-off). The demonstrator is
 the teleoperator-like one (random dwells at grasps and releases) unless --demonstrator classic;
 with --dart-pos / --dart-rot it executes noisy actions and the data keeps the clean ones.
+With --render-state no images are rendered or stored: each step keeps its render record (joint positions,
+block colours, lights; ptejax/sim/rerender.py) and training renders it at the model's resolution.
 """
 from __future__ import annotations
 
@@ -39,6 +42,9 @@ def main():
     p.add_argument("--batch", type=cli.int_at_least(1), default=256, help="episodes per jitted rollout (and per shard)")
     p.add_argument("--image-size", type=cli.Size(), default="64x48", help="per-eye W x H of the stored images")
     p.add_argument("--state-only", action="store_true", help="store no images")
+    p.add_argument("--render-state", action="store_true",
+                   help="store each step's render record instead of images (the train step renders them; "
+                        "--image-size is then ignored, --supersample kept for the training renders)")
     p.add_argument("--supersample", type=cli.int_at_least(1), default=1,
                    help="rays per pixel side, averaged (area sampling: sub-pixel edges show as blends)")
     p.add_argument("--seconds", type=cli.positive(), default=None,
@@ -50,13 +56,15 @@ def main():
     p.add_argument("--out", required=True)
     expert.add_arguments(p)
     args = p.parse_args()
+    if args.state_only and args.render_state:
+        p.error("--state-only and --render-state: pick one (render records are a way of storing images)")
     t0 = time.time()
     try:
         ecfg = expert.from_arguments(args.task, args)
         manifest = collect.collect(args.out, args.task, args.episodes, args.seed, args.batch,
                                    None if args.state_only else parse_hw(args.image_size), ecfg,
                                    args.seconds, extra_config={"collector_cli": vars(args)}, supersample=args.supersample,
-                                   block_order=args.block_order)
+                                   block_order=args.block_order, render_state=args.render_state)
     except ValueError as e:
         p.error(str(e))
     stats = manifest["config"]["stats"]

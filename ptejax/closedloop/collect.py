@@ -5,33 +5,62 @@ both: equal shares), so a dataset is fixed by (task, episodes, seed, image size,
 demonstrator) and can be regenerated instead of carried; the manifest records it (keys.record under
 config["resets"]). Each batch of episodes is one jitted rollout;
 only successful demonstrations are kept, cut at the end of the demonstrator's plan (it returns
-home after the release). Images are rendered at the training resolution and stored as uint8.
+home after the release). Images are rendered at the training resolution and stored as uint8, or, with
+render_state, each step's render record (sim/rerender.py: 26 floats a step for one block, 50 for four) so that the
+training step renders them at any resolution.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ptejax.util import keys
-from ptejax.sim import env, expert
+from ptejax.sim import env, expert, rerender
 from ptejax.data import datasets
 from ptejax.closedloop import rollout
 
 IMAGE_HW = (48, 64)  # per-eye (H, W) of the stored images by default
 
 
-def collect_batch(world, ecfg, seed: int, start: int, batch: int):
+def _recording_step(world, plan, state, noise):
+    """rollout.expert_step with the step's render record (of the state it observed) added to its record."""
+    nxt, rec = rollout.expert_step(world, plan, state, noise)
+    return nxt, {**rec, rerender.KEY: rerender.record(world, state)}
+
+
+def _recorded_episode(world, key, condition, steps: int, ecfg):
+    """rollout.expert_episode, each step's record also holding its render record: the same episode."""
+    k_reset, k_plan = jax.random.split(key)
+    state = env.reset(world, k_reset, condition)
+    plan = expert.plan(world, state, k_plan, ecfg)
+    body = functools.partial(_recording_step, world, plan)
+    final, recs = jax.lax.scan(body, state, rollout.dart_noise(world, ecfg, k_plan, steps), length=steps)
+    recs["plan_steps"] = jnp.ceil(expert.duration(plan) * world.cfg.ctrl_hz).astype(jnp.int32)
+    return final, recs
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "ecfg"))
+def recorded_episodes(world, keys, conditions, steps: int, ecfg):
+    """A batch of demonstrator episodes with render records, keys (B, 2) and conditions (B,)."""
+    return jax.vmap(lambda k, c: _recorded_episode(world, k, c, steps, ecfg))(keys, conditions)
+
+
+def collect_batch(world, ecfg, seed: int, start: int, batch: int, render_state: bool = False):
     """Episodes start .. start+batch-1: (episodes dict of (B, T, ...), lengths, seeds, success)."""
     ids = np.arange(start, start + batch)
-    final, recs = rollout.expert_episodes(world, keys.episodes("demo", seed, ids), jnp.asarray(ids % 4),
-                                          world.cfg.max_steps, ecfg)
+    run = recorded_episodes if render_state else rollout.expert_episodes
+    final, recs = run(world, keys.episodes("demo", seed, ids), jnp.asarray(ids % 4), world.cfg.max_steps, ecfg)
     obs = recs["obs"]
     episodes = {"pose": obs["pose"], "state": obs["state"], "action": recs["action"]}
     if "images" in obs:
         episodes["images"] = obs["images"]
+    if render_state:
+        episodes[rerender.KEY] = recs[rerender.KEY]
     episodes = {k: np.asarray(v) for k, v in episodes.items()}
     lengths = np.minimum(np.asarray(recs["plan_steps"]), world.cfg.max_steps)
     return episodes, lengths, ids, np.asarray(final.success)
@@ -39,35 +68,41 @@ def collect_batch(world, ecfg, seed: int, start: int, batch: int):
 
 def collect(out, task: str, episodes: int, seed: int = 0, batch: int = 256, image_hw=IMAGE_HW,
             ecfg: expert.ExpertConfig | None = None, seconds: float | None = None, progress: bool = True,
-            extra_config: dict | None = None, supersample: int = 1, block_order: str = "visual") -> dict:
+            extra_config: dict | None = None, supersample: int = 1, block_order: str = "visual",
+            render_state: bool = False) -> dict:
     """Collect `episodes` demonstrations (multiples of 4) into the dataset folder `out`; returns its manifest.
 
     image_hw None stores no images (supersample: rays per pixel side, render.RenderConfig); ecfg is the demonstrator (None: the task's default, the
     teleoperator-like one); seconds is the episode horizon (None: the env's); block_order numbers the
     four blocks (starts.BLOCK_ORDERS; the demonstrator sorts in that order); the
-    manifest's config records every setting (and `extra_config`) plus a "stats" entry.
+    manifest's config records every setting (and `extra_config`) plus a "stats" entry. render_state stores
+    each step's render record (key rerender.KEY) instead of images (image_hw is then ignored: the train step
+    renders at its model's resolution, with `supersample` rays per pixel side).
     """
     from tqdm import tqdm
 
     if episodes < 4 or episodes % 4 or batch < 4 or batch % 4:
         raise ValueError(f"episodes={episodes} and batch={batch} must be positive multiples of 4 "
                          "(four conditions in equal shares)")
+    image_hw = None if render_state else image_hw  # the records replace the frames: none rendered here
     cfg = env.EnvConfig(task=task, image_hw=None if image_hw is None else tuple(image_hw), max_seconds=seconds,
                         image_supersample=supersample, block_order=block_order)
     ecfg = ecfg or expert.ExpertConfig.for_task(task)
     world = env.make(cfg)
     settings = {"task": task, "episodes": episodes, "seed": seed, "batch": batch, "image_hw": cfg.image_hw,
-                "image_supersample": cfg.image_supersample, "expert": dataclasses.asdict(ecfg), "seconds": seconds}
+                "image_supersample": cfg.image_supersample, "expert": dataclasses.asdict(ecfg), "seconds": seconds,
+                **({"render_state": True} if render_state else {})}  # absent: a normal collection's manifest as before
     writer = datasets.DatasetWriter(out, {"collector": settings, **(extra_config or {}), "env": repr(cfg),
                                       "expert": repr(ecfg), "ctrl_hz": cfg.ctrl_hz, "chunk_hint": 25,
                                       "state_dim": cfg.state_dim, "image_hw": cfg.image_hw,
                                       "image_supersample": cfg.image_supersample, "block_order": cfg.block_order,
                                       "conditions": list(env.CONDITIONS),
-                                      keys.FIELD: [keys.record("demo", seed, episodes)]})
+                                      keys.FIELD: [keys.record("demo", seed, episodes)],
+                                      **({rerender.KEY: rerender.manifest_entry(world)} if render_state else {})})
     kept = dropped = 0
     for start in tqdm(range(0, episodes, batch), desc="collect", unit="batch", disable=not progress):
         n = min(batch, episodes - start)
-        eps, lengths, seeds, ok = collect_batch(world, ecfg, seed, start, n)
+        eps, lengths, seeds, ok = collect_batch(world, ecfg, seed, start, n, render_state)
         dropped += int((~ok).sum())
         if ok.any():
             writer.add({k: v[ok] for k, v in eps.items()}, lengths[ok], seeds[ok])

@@ -12,6 +12,7 @@ Each shard holds the VALID steps of its episodes concatenated along axis 0 (padd
     "action" (N, 26) float32     commanded poses
     "images" (N, 3, H, 2W, 3) uint8   optional: head, right-wrist, left-wrist stereo pairs
     "qpos"   (N, nq) float32     optional: joint positions (for replay/debugging)
+    "render" (N, nq + N_blocks + 2) float32   optional, instead of images: sim/rerender.py's record, redrawn in the train step
     "lengths" (E,) int64, "seeds" (E,) int64   per-episode valid length and env seed
 and loads with np.load(allow_pickle=False). manifest.json:
 
@@ -52,7 +53,7 @@ from ptejax.util import distributed, io
 FORMAT, VERSION = "ptejax-dataset", 1
 MANIFEST = "manifest.json"
 REQUIRED = ("pose", "state", "action")
-OPTIONAL = ("images", "qpos")
+OPTIONAL = ("images", "qpos", "render")
 NORMALISED = ("pose", "state", "action")
 STD_FLOOR = 1e-2
 

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from ptejax.util import checkpoint, distributed, io, keys, runlog
+from ptejax.sim import rerender
 from ptejax.nn import augment, optim
 from ptejax.data import datasets
 from ptejax.policies import act, saved, probe
@@ -122,6 +123,36 @@ def run_keys(seed: int) -> tuple:
 HYPER = ("lr", "kl_weight", "dropout", "shift", "span")  # what `hyper` may override (training/replicas.py)
 
 
+RENDER_WORLD = "render_world"  # dev_ds entry: the world a dataset's render records are drawn in (with_renderer)
+
+
+def with_renderer(dev_ds, ds, cfg, sharding=None) -> dict:
+    """dev_ds with the world its render records are drawn in, where the dataset stores records, not frames,
+    and the model reads images (else dev_ds unchanged: the stored-frames path)."""
+    if not (cfg.use_images and rerender.KEY in ds.arrays and "images" not in ds.arrays):
+        return dev_ds
+    world = rerender.world_of(ds.manifest.get("config", {}).get(rerender.KEY), "dataset config")
+    if ds.arrays[rerender.KEY].shape[1:] != (rerender.record_dim(world),):
+        raise ValueError(f"render records of shape {ds.arrays[rerender.KEY].shape[1:]}: expected "
+                         f"({rerender.record_dim(world)},) for task {world.cfg.task!r}")
+    return {**dev_ds, RENDER_WORLD: distributed.put_lanes(world, sharding)}
+
+
+def rendered_images(key, dev_ds, cfg, batch_size, sharding=None, span=None):
+    """The observation steps datasets.sample draws with `key`, rendered on the device from their records at the
+    model's resolution: (B, n_obs, 3, H, 2W, 3) uint8, the stored frames' layout."""
+    if RENDER_WORLD not in dev_ds:
+        raise ValueError(f"the dataset stores render records ({rerender.KEY!r}), not images: build dev_ds with "
+                         "train.with_renderer(dev_ds, ds, cfg) so the step can render them")
+    obs_idx, _, _ = datasets.sample_indices(key, dev_ds, batch_size, cfg.chunk, cfg.n_obs, span)  # as sample's
+    if sharding is not None:
+        obs_idx = jax.lax.with_sharding_constraint(obs_idx, sharding)  # each device renders its own examples
+    world = dev_ds[RENDER_WORLD]
+    draw = lambda rec: rerender.render_from_record(world, rec, cfg.image_hw, world.cfg.image_supersample)
+    with jax.named_scope("render"):
+        return jax.vmap(jax.vmap(draw))(dev_ds["arrays"][rerender.KEY][obs_idx])  # (B, n_obs, R) -> images
+
+
 def train_step(state, dev_ds, key, cfg, ocfg, batch_size, mesh, aug_shift=0, hyper=None):
     """Sample a batch on device, (augment it,) take one AdamW step. Returns (state, metrics).
 
@@ -135,6 +166,10 @@ def train_step(state, dev_ds, key, cfg, ocfg, batch_size, mesh, aug_shift=0, hyp
     batch = datasets.sample(k_batch, dev_ds, batch_size, cfg.chunk, cfg.n_obs,
                         sharding=None if mesh is None else NamedSharding(mesh, P("data")),  # (B, ...) split over devices
                         span=hyper.get("span"))
+    if cfg.use_images and "images" not in batch["obs"] and rerender.KEY in dev_ds["arrays"]:  # records, not frames
+        images = rendered_images(k_batch, dev_ds, cfg, batch_size, None if mesh is None else
+                                 NamedSharding(mesh, P("data")), hyper.get("span"))
+        batch = {**batch, "obs": {**batch["obs"], "images": images}}
     if aug_shift and cfg.use_images:
         images = augment.random_shift(jax.random.fold_in(key, 2), batch["obs"]["images"], aug_shift,
                                       hyper.get("shift"))
@@ -323,7 +358,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     start, end = int(state.opt.step), min(tcfg.steps, stop_at or tcfg.steps)
     meta = run_meta(cfg, ocfg, tcfg, ds)
     io.write_json(out / "config.json", meta)
-    dev_ds = datasets.to_device(ds, replicated(mesh))
+    dev_ds = with_renderer(datasets.to_device(ds, replicated(mesh)), ds, cfg, replicated(mesh))
     loss_log = runlog.StepLog(out / "loss.csv", start, runlog.LOG_FIELDS + ("aux",) * bool(cfg.aux_state_weight))
     eval_log = runlog.StepLog(out / "eval.csv", start)
     best = Best(out, start, eval_log.rows)
