@@ -87,6 +87,9 @@ def parse(argv=None):
     g.add_argument("--images", dest="use_images", action="store_true", default=None)
     g.add_argument("--state-only", dest="use_images", action="store_false")
     p.add_argument("--no-state", action="store_true", help="ignore the privileged state (pose + images)")
+    p.add_argument("--image-size", type=argtypes.Size(), default=None, metavar="WxH",
+                   help="per-eye image size the train step renders at, for a dataset of render records "
+                        "(collect_demos.py --render-state; default: the preset's); stored frames set their own")
     p.add_argument("--backbone", choices=sorted(backbone.BACKBONES), default=None)
     p.add_argument("--cnn-channels", type=argtypes.int_at_least(1), nargs="+", default=None, metavar="C",
                    help="the cnn backbone's channels, one stride-2 stage each (more stages: fewer, coarser tokens)")
@@ -133,13 +136,19 @@ def model_config(args, manifest) -> act.ACTConfig:
     if args.block_tokens:
         over["state_block_features"] = env.BLOCK_FEATURES
     if "images" in keys:
+        if args.image_size is not None:
+            raise ValueError(f"--image-size {args.image_size}: {args.data} stores frames, which set the size; "
+                             f"it applies to a dataset of render records")
         _, h, w2, _ = keys["images"]["shape"]  # (3, H, 2W, 3) per step
         over["image_hw"] = (h, w2 // 2)
         over["image_supersample"] = int(manifest["config"].get("image_supersample", 1))  # how they were rendered
+    elif "render" in keys and args.image_size is not None:  # the train step renders at this size
+        w, h = (int(v) for v in args.image_size.lower().split("x"))
+        over["image_hw"] = (h, w)
     cfg = act.preset(args.preset, **over)
-    if cfg.use_images and "images" not in keys:
-        raise ValueError(f"{args.data}: the model uses images but the dataset has none "
-                         f"(keys {sorted(keys)}); pass --state-only")
+    if cfg.use_images and not {"images", "render"} & set(keys):
+        raise ValueError(f"{args.data}: the model uses images but the dataset has neither frames nor render "
+                         f"records (keys {sorted(keys)}); pass --state-only")
     return cfg
 
 
@@ -214,7 +223,8 @@ def main(argv=None):
                                             args.eval_seconds)
     except ValueError as e:
         parser.error(str(e))
-    keys = ["pose", "state", "action"] + (["images"] if cfg.reads_images else [])
+    stored = "images" if "images" in manifest["keys"] else "render"  # frames, or records the step renders
+    keys = ["pose", "state", "action"] + ([stored] if cfg.reads_images else [])
     ds = datasets.load(args.data, keys=keys)
     shapes = jax.eval_shape(lambda: act.init(jax.random.PRNGKey(0), cfg))
     decay = [x.size for x in jax.tree.leaves(shapes) if optim.decays(x)]
