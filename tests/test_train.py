@@ -700,3 +700,15 @@ def test_shipped_camera_policy_reads_the_block_from_its_images():
     err = np.linalg.norm(np.asarray(seen) - np.asarray(true), axis=1)  # (8,) m
     prior = np.linalg.norm(np.asarray(norm["state"]["mean"][:3]) - np.asarray(true), axis=1)  # a head that sees nothing
     assert np.median(err) < 0.06 and np.median(err) < 0.3 * np.median(prior), (err, prior)
+
+
+def test_loop_cadence_of_single_runs_and_replicas():
+    """train.due (both training loops' cadence): logs at log_every, evaluates at eval_every, checkpoints at
+    ckpt_every and at the end, and logs whenever it evaluates or checkpoints."""
+    tcfg = train.TrainConfig(steps=100, batch=2, log_every=10, ckpt_every=30, eval_every=25)
+    table = {d: train.due(tcfg, d, 100, True) for d in (10, 20, 25, 30, 50, 60, 75, 99, 100)}
+    assert table == {10: (True, False, False), 20: (True, False, False), 25: (True, True, False),
+                     30: (True, False, True), 50: (True, True, False), 60: (True, False, True),
+                     75: (True, True, False), 99: (False, False, False), 100: (True, True, True)}
+    assert train.due(tcfg, 25, 100, False) == (False, False, False)  # no eval_fn: nothing due at 25
+    assert train.due(tcfg, 73, 73, False) == (True, False, True)  # the run's end checkpoints

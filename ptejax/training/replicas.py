@@ -233,9 +233,8 @@ def fit(ds, cfg, ocfg, tcfg, replicas, out_dirs, *, resume=False, stop_at=None, 
             pending.append((done + 1, metrics))
             done += n
             bar.update(n)
-            due_eval = eval_fn is not None and tcfg.eval_every and done % tcfg.eval_every == 0
-            due_ckpt = done % tcfg.ckpt_every == 0 or done == end
-            if not (done % tcfg.log_every == 0 or due_ckpt or due_eval):
+            due_log, due_eval, due_ckpt = train.due(tcfg, done, end, eval_fn is not None)
+            if not due_log:
                 continue
             fetched = jax.device_get([m for _, m in pending])  # a device sync, only at these steps
             for r in range(k):

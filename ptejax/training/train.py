@@ -215,6 +215,13 @@ def run_meta(cfg, ocfg, tcfg, ds, episodes=None) -> dict:
             "data": data if episodes is None else {**data, "episodes": [int(e) for e in episodes]}}
 
 
+def due(tcfg: TrainConfig, done: int, end: int, evaluates: bool) -> tuple[bool, bool, bool]:
+    """After `done` steps of a run ending at `end`: (log, evaluate, checkpoint) due; log whenever either is."""
+    due_eval = bool(evaluates and tcfg.eval_every and done % tcfg.eval_every == 0)
+    due_ckpt = done % tcfg.ckpt_every == 0 or done == end
+    return done % tcfg.log_every == 0 or due_ckpt or due_eval, due_eval, due_ckpt
+
+
 def save_state(out_dir, state, cfg, ocfg, tcfg, ds, episodes=None):
     """Write the run's latest checkpoint atomically (params, optimiser state, step, meta)."""
     tree = {"params": state.params, "opt": state.opt}
@@ -374,9 +381,8 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
             pending.append((done + 1, metrics))
             done += n
             bar.update(n)
-            due_eval = eval_fn is not None and tcfg.eval_every and done % tcfg.eval_every == 0
-            due_ckpt = done % tcfg.ckpt_every == 0 or done == end
-            if not (done % tcfg.log_every == 0 or due_ckpt or due_eval):
+            due_log, due_eval, due_ckpt = due(tcfg, done, end, eval_fn is not None)
+            if not due_log:
                 continue
             rows, pending = runlog.flush_metrics(pending, time.time() - t0), []  # a device sync, only at these steps
             loss_log.write(rows)
