@@ -44,7 +44,7 @@ import jax
 
 from ptejax.util import checkpoint, cpu, distributed
 from ptejax.util import cli as argtypes  # the flags' ranges (cli() below is this script's entry point)
-from ptejax.sim import env
+from ptejax.sim import env, render_aug
 from ptejax.nn import backbone, optim
 from ptejax.data import datasets
 from ptejax.policies import act, fit
@@ -83,6 +83,17 @@ def parse(argv=None):
     p.add_argument("--step", choices=act.STEPS, default="fused", help="the fast train step or the original one")
     p.add_argument("--steps-per-call", type=argtypes.int_at_least(1), default=1, help="optimiser steps per jitted call (a lax.scan)")
     p.add_argument("--aug-shift", type=argtypes.int_at_least(0), default=0, help="random-shift image augmentation by up to P pixels")
+    lim = {n: argtypes.between(0, hi, hi_open=o) for n, (hi, o) in render_aug.LIMITS.items()}  # sim/render_aug.py
+    p.add_argument("--cam-jitter-deg", type=lim["cam_jitter_deg"], default=0.0, metavar="D",
+                   help="render records only: turn each stereo rig (both eyes together) by up to D degrees about "
+                        "each axis, per example (e.g. 2)")
+    p.add_argument("--cam-jitter-mm", type=lim["cam_jitter_mm"], default=0.0, metavar="MM",
+                   help="render records only: shift each stereo rig by up to MM mm along each axis (e.g. 5)")
+    p.add_argument("--light-jitter", type=lim["light_jitter"], default=0.0, metavar="X",
+                   help="render records only: scale the light by a factor in [1 - X, 1 + X] per example (e.g. 0.2)")
+    p.add_argument("--colour-jitter", type=lim["colour_jitter"], default=0.0, metavar="X",
+                   help="render records only: scale each r, g, b of the table, floor, arms and box walls by factors "
+                        "in [1 - X, 1 + X] (never the blocks' or the box marks' colours; e.g. 0.15)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--images", dest="use_images", action="store_true", default=None)
     g.add_argument("--state-only", dest="use_images", action="store_false")
@@ -139,6 +150,10 @@ def model_config(args, manifest) -> act.ACTConfig:
         if args.image_size is not None:
             raise ValueError(f"--image-size {args.image_size}: {args.data} stores frames, which set the size; "
                              f"it applies to a dataset of render records")
+        for name in render_aug.LIMITS:  # the physical augmentation redraws the scene: records only
+            if getattr(args, name):
+                raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)}: {args.data} stores frames; "
+                                 f"it applies to a dataset of render records (collect_demos.py --render-state)")
         _, h, w2, _ = keys["images"]["shape"]  # (3, H, 2W, 3) per step
         over["image_hw"] = (h, w2 // 2)
         over["image_supersample"] = int(manifest["config"].get("image_supersample", 1))  # how they were rendered
@@ -167,7 +182,8 @@ def run_configs(args):
     """(optimiser, train) configs from the flags; ValueError names a bad flag."""
     tcfg = train.TrainConfig(steps=args.steps, batch=args.batch, seed=args.seed, log_every=args.log_every,
                              ckpt_every=args.ckpt_every, eval_every=args.eval_every,
-                             steps_per_call=args.steps_per_call, aug_shift=args.aug_shift)
+                             steps_per_call=args.steps_per_call, aug_shift=args.aug_shift,
+                             **{name: getattr(args, name) for name in render_aug.LIMITS})
     lr = optim.scale_lr(args.lr, args.batch, args.lr_ref_batch, args.lr_scale)
     ocfg = optim.AdamWConfig(lr=lr, weight_decay=args.weight_decay, clip_norm=args.clip,
                              warmup_steps=args.warmup, total_steps=args.steps, min_lr_ratio=args.min_lr_ratio,

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from ptejax.util import checkpoint, distributed, io, keys, runlog
-from ptejax.sim import rerender
+from ptejax.sim import render_aug, rerender
 from ptejax.nn import augment, optim
 from ptejax.data import datasets
 from ptejax.policies import act, saved, probe
@@ -44,9 +44,20 @@ class TrainConfig:
     eval_every: int = 0  # 0: no periodic evaluation
     steps_per_call: int = 1  # optimiser steps per jitted call (a lax.scan); every *_every a multiple of it
     aug_shift: int = 0  # random-shift augmentation of the images by up to this many pixels (0: off)
+    # physical augmentation of images rendered from render records (sim/render_aug.py; 0: off)
+    cam_jitter_deg: float = 0.0
+    cam_jitter_mm: float = 0.0
+    light_jitter: float = 0.0
+    colour_jitter: float = 0.0
+
+    @property
+    def render_aug(self) -> render_aug.RenderAugConfig:
+        """The physical augmentation the train step applies where it renders its images."""
+        return render_aug.RenderAugConfig(**{name: getattr(self, name) for name in render_aug.LIMITS})
 
     def __post_init__(self):
         """One clear error per bad value."""
+        self.render_aug  # noqa: B018  (RenderAugConfig checks its ranges)
         for name, low in (("steps", 1), ("batch", 1), ("log_every", 1), ("ckpt_every", 1), ("eval_every", 0),
                           ("steps_per_call", 1), ("aug_shift", 0)):
             v = getattr(self, name)
@@ -124,33 +135,45 @@ HYPER = ("lr", "kl_weight", "dropout", "shift", "span")  # what `hyper` may over
 
 
 RENDER_WORLD = "render_world"  # dev_ds entry: the world a dataset's render records are drawn in (with_renderer)
+RENDER_AUG = "render_aug"  # dev_ds entry: the physical augmentation of the rendered images, where on (static)
 
 
-def with_renderer(dev_ds, ds, cfg, sharding=None) -> dict:
-    """dev_ds with the world its render records are drawn in, where the dataset stores records, not frames,
-    and the model reads images (else dev_ds unchanged: the stored-frames path)."""
+def with_renderer(dev_ds, ds, cfg, sharding=None, aug=render_aug.RenderAugConfig()) -> dict:
+    """dev_ds with the world its render records are drawn in (and the augmentation `aug`, where on), where the
+    dataset stores records, not frames, and the model reads images (else dev_ds unchanged: stored frames)."""
     if not (cfg.use_images and rerender.KEY in ds.arrays and "images" not in ds.arrays):
+        if aug.on:
+            raise ValueError(f"{aug}: physical augmentation needs images rendered in the step, from a dataset of "
+                             f"render records (collect_demos.py --render-state) and a model that reads images")
         return dev_ds
     world = rerender.world_of(ds.manifest.get("config", {}).get(rerender.KEY), "dataset config")
     if ds.arrays[rerender.KEY].shape[1:] != (rerender.record_dim(world),):
         raise ValueError(f"render records of shape {ds.arrays[rerender.KEY].shape[1:]}: expected "
                          f"({rerender.record_dim(world)},) for task {world.cfg.task!r}")
-    return {**dev_ds, RENDER_WORLD: distributed.put_lanes(world, sharding)}
+    return {**dev_ds, RENDER_WORLD: distributed.put_lanes(world, sharding), **({RENDER_AUG: aug} if aug.on else {})}
 
 
-def rendered_images(key, dev_ds, cfg, batch_size, sharding=None, span=None):
+def rendered_images(key, dev_ds, cfg, batch_size, sharding=None, span=None, aug_key=None):
     """The observation steps datasets.sample draws with `key`, rendered on the device from their records at the
-    model's resolution: (B, n_obs, 3, H, 2W, 3) uint8, the stored frames' layout."""
+    model's resolution: (B, n_obs, 3, H, 2W, 3) uint8, the stored frames' layout. With dev_ds[RENDER_AUG],
+    each example's scene is augmented by one draw of `aug_key`, the same for its observation steps."""
     if RENDER_WORLD not in dev_ds:
         raise ValueError(f"the dataset stores render records ({rerender.KEY!r}), not images: build dev_ds with "
                          "train.with_renderer(dev_ds, ds, cfg) so the step can render them")
     obs_idx, _, _ = datasets.sample_indices(key, dev_ds, batch_size, cfg.chunk, cfg.n_obs, span)  # as sample's
     if sharding is not None:
         obs_idx = jax.lax.with_sharding_constraint(obs_idx, sharding)  # each device renders its own examples
-    world = dev_ds[RENDER_WORLD]
-    draw = lambda rec: rerender.render_from_record(world, rec, cfg.image_hw, world.cfg.image_supersample)
+    world, aug = dev_ds[RENDER_WORLD], dev_ds.get(RENDER_AUG)
+    hw, ss, recs = cfg.image_hw, world.cfg.image_supersample, dev_ds["arrays"][rerender.KEY][obs_idx]  # (B, n_obs, R)
+    if aug is None:
+        with jax.named_scope("render"):
+            return jax.vmap(jax.vmap(lambda rec: rerender.render_from_record(world, rec, hw, ss)))(recs)
+    if aug_key is None:
+        raise ValueError(f"{aug}: rendered_images needs aug_key, the key of the augmentation's draws")
+    draw = lambda rec, k: render_aug.render_record(world, rec, hw, ss, k, aug)
+    example = lambda steps, k: jax.vmap(lambda rec: draw(rec, k))(steps)  # one draw for its n_obs steps
     with jax.named_scope("render"):
-        return jax.vmap(jax.vmap(draw))(dev_ds["arrays"][rerender.KEY][obs_idx])  # (B, n_obs, R) -> images
+        return jax.vmap(example)(recs, jax.random.split(aug_key, batch_size))
 
 
 def train_step(state, dev_ds, key, cfg, ocfg, batch_size, mesh, aug_shift=0, hyper=None):
@@ -168,7 +191,7 @@ def train_step(state, dev_ds, key, cfg, ocfg, batch_size, mesh, aug_shift=0, hyp
                         span=hyper.get("span"))
     if cfg.use_images and "images" not in batch["obs"] and rerender.KEY in dev_ds["arrays"]:  # records, not frames
         images = rendered_images(k_batch, dev_ds, cfg, batch_size, None if mesh is None else
-                                 NamedSharding(mesh, P("data")), hyper.get("span"))
+                                 NamedSharding(mesh, P("data")), hyper.get("span"), jax.random.fold_in(key, 3))
         batch = {**batch, "obs": {**batch["obs"], "images": images}}
     if aug_shift and cfg.use_images:
         images = augment.random_shift(jax.random.fold_in(key, 2), batch["obs"]["images"], aug_shift,
@@ -365,7 +388,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     start, end = int(state.opt.step), min(tcfg.steps, stop_at or tcfg.steps)
     meta = run_meta(cfg, ocfg, tcfg, ds)
     io.write_json(out / "config.json", meta)
-    dev_ds = with_renderer(datasets.to_device(ds, replicated(mesh)), ds, cfg, replicated(mesh))
+    dev_ds = with_renderer(datasets.to_device(ds, replicated(mesh)), ds, cfg, replicated(mesh), tcfg.render_aug)
     loss_log = runlog.StepLog(out / "loss.csv", start, runlog.LOG_FIELDS + ("aux",) * bool(cfg.aux_state_weight))
     eval_log = runlog.StepLog(out / "eval.csv", start)
     best = Best(out, start, eval_log.rows)
