@@ -63,6 +63,17 @@ def env_step():
 
 
 @pytest.fixture(scope="session")
+def moving_states(single_sys, reset, env_step):
+    """A single-block reset (lights off, boxes swapped) and three steps of the right arm moving: render tests' states."""
+    state = reset(single_sys, jax.random.PRNGKey(3), 3)
+    action = state.target.at[0:3].add(jnp.array([0.05, 0.05, 0.05]))
+    out = [state]
+    for _ in range(3):
+        out.append(env_step(single_sys, out[-1], action))
+    return out
+
+
+@pytest.fixture(scope="session")
 def shipped_policy():
     """The shipped state-only policy (params, act_cfg, norm): a trained policy whose episodes really move."""
     from ptejax.policies import saved

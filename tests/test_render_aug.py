@@ -122,14 +122,9 @@ def test_evaluation_takes_no_augmentation():
 
 
 @pytest.fixture(scope="module")
-def states(single_sys, reset, env_step):
-    """A reset state (boxes swapped) and two steps of the right arm moving."""
-    state = reset(single_sys, jax.random.PRNGKey(3), 1)
-    action = state.target.at[0:3].add(jnp.array([0.05, 0.05, 0.05]))
-    out = [state]
-    for _ in range(2):
-        out.append(env_step(single_sys, out[-1], action))
-    return out
+def states(moving_states):
+    """conftest's reset (lights off, boxes swapped) and three steps of the right arm moving."""
+    return moving_states
 
 
 @pytest.fixture(scope="module")

@@ -22,14 +22,9 @@ pytestmark = pytest.mark.slow  # every test compiles MJX kinematics and the rend
 
 
 @pytest.fixture(scope="module")
-def states(single_sys, reset, env_step):
-    """A reset state (lights off, boxes swapped) and three steps of the right arm moving: the frames lag the qpos."""
-    state = reset(single_sys, jax.random.PRNGKey(3), 3)
-    action = state.target.at[0:3].add(jnp.array([0.05, 0.05, 0.05]))
-    out = [state]
-    for _ in range(3):
-        out.append(env_step(single_sys, out[-1], action))
-    return out
+def states(moving_states):
+    """conftest's reset (lights off, boxes swapped) and three steps of the right arm moving."""
+    return moving_states
 
 
 @pytest.fixture(scope="module")
