@@ -15,6 +15,7 @@ import csv
 from pathlib import Path
 
 from ptejax.util import io
+from ptejax.studies import pooled
 
 
 def read(run: str, variant: str) -> list[dict]:
@@ -33,19 +34,11 @@ def plot(curves: dict[str, list[dict]], path: Path) -> None:
     import matplotlib.pyplot as plt
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     for label, rows in curves.items():
-        f = [r["f"] for r in rows]
-        s = [100 * r["success"] for r in rows]
-        err = [[100 * (r["success"] - r["success_lo"]) for r in rows], [100 * (r["success_hi"] - r["success"]) for r in rows]]
-        a1.errorbar(f, s, yerr=err, marker="o", capsize=3, label=label)
+        pooled.errorbar_success(a1, rows, label)
         t = [r["time_mean_s"] if r["time_mean_s"] is not None else float("nan") for r in rows]
-        a2.plot(f, t, marker="o", label=label)
-    a1.set(xlabel="proleptic variable f (steps)", ylabel="success (%), 95 % Wilson interval", ylim=(0, 105))
+        a2.plot([r["f"] for r in rows], t, marker="o", label=label)
     a2.set(xlabel="proleptic variable f (steps)", ylabel="elapsed time of successful episodes (s)")
-    for a in (a1, a2):
-        a.grid(alpha=0.3)
-        a.legend(fontsize=8)
-    fig.tight_layout()
-    io.save_figure(fig, path)
+    pooled.finish(fig, (a1, a2), path)
 
 
 def main():

@@ -25,22 +25,15 @@ def plot(rows, paper, path):
     for v in sorted({r["variant"] for r in rows}):
         rs = [r for r in rows if r["variant"] == v]
         f = [r["f"] for r in rs]
-        s = [100 * r["success"] for r in rs]
-        err = [[100 * (r["success"] - r["success_lo"]) for r in rs], [100 * (r["success_hi"] - r["success"]) for r in rs]]
-        a1.errorbar(f, s, yerr=err, marker="o", capsize=3, label=f"ours ({v})")
+        pooled.errorbar_success(a1, rs, f"ours ({v})")
         a2.plot(f, [r["time_success_s"] or float("nan") for r in rs], marker="o", label=f"ours ({v}), successes")
         a2.plot(f, [r["time_all_s"] for r in rs], marker="x", ls="--", label=f"ours ({v}), all episodes")
     if paper:
         pf = sorted(int(k) for k in paper)
         a1.plot(pf, [paper[str(k)][1] for k in pf], "k^:", label="paper")
         a2.plot(pf, [paper[str(k)][0] for k in pf], "k^:", label="paper")
-    a1.set(xlabel="proleptic variable f (steps)", ylabel="success (%), 95 % Wilson interval", ylim=(0, 105))
     a2.set(xlabel="proleptic variable f (steps)", ylabel="elapsed time (s)")
-    for a in (a1, a2):
-        a.grid(alpha=0.3)
-        a.legend(fontsize=8)
-    fig.tight_layout()
-    io.save_figure(fig, path)
+    pooled.finish(fig, (a1, a2), path)
 
 
 def markdown(rows, paper) -> str:

@@ -56,3 +56,20 @@ def pool(runs: dict, horizon_s: float) -> list[dict]:
         r["speedup"] = first["time_success_s"] / r["time_success_s"] if first["time_success_s"] and r["time_success_s"] else None
         r["speedup_all"] = first["time_all_s"] / r["time_all_s"]
     return out
+
+
+def errorbar_success(ax, rows: list[dict], label: str) -> None:
+    """Success (%) against f with its 95 % Wilson interval, rows with f, success, success_lo and success_hi."""
+    f, s = [r["f"] for r in rows], [100 * r["success"] for r in rows]
+    err = [[100 * (r["success"] - r["success_lo"]) for r in rows], [100 * (r["success_hi"] - r["success"]) for r in rows]]
+    ax.errorbar(f, s, yerr=err, marker="o", capsize=3, label=label)
+    ax.set(xlabel="proleptic variable f (steps)", ylabel="success (%), 95 % Wilson interval", ylim=(0, 105))
+
+
+def finish(fig, axes, path) -> None:
+    """Grid and legend on every axis, then the figure written atomically."""
+    for a in axes:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    io.save_figure(fig, path)
