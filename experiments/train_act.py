@@ -77,8 +77,12 @@ def parse(argv=None):
     p.add_argument("--overwrite", action="store_true", help="start afresh over a run already in OUT")
     p.add_argument("--init-from", default=None,
                    help="warm start: params (and normalisation) from a saved policy of the same model; fresh optimiser")
-    p.add_argument("--init-backbone", default=None, metavar="PROBE",
-                   help="start the image backbone from a perception probe of this layout (tools/perception_probe.py --save)")
+    p.add_argument("--init-backbone", default=None, metavar="FILE",
+                   help="start the image backbone from a perception probe (tools/perception_probe.py --save) or a "
+                        "state estimator (train_estimator.py) of this layout")
+    p.add_argument("--init-transformer", default=None, metavar="POLICY",
+                   help="start every leaf that fits (transformer, queries, head, CVAE) from a saved policy of other "
+                        "inputs, e.g. a state policy for an image policy; its pose/action normalisation too")
     p.add_argument("--bf16", action="store_true", help="bfloat16 matmul/conv operands (and, --step fused, activations)")
     p.add_argument("--step", choices=act.STEPS, default="fused", help="the fast train step or the original one")
     p.add_argument("--steps-per-call", type=argtypes.int_at_least(1), default=1, help="optimiser steps per jitted call (a lax.scan)")
@@ -255,10 +259,10 @@ def main(argv=None):
         return replicas.fit(ds, cfg, ocfg, tcfg, reps, [Path(args.out) / f"replica{r}" for r in range(len(reps))],
                             resume=args.resume, stop_at=args.stop_at, eval_fn=eval_fn, progress=not args.no_progress,
                             init_from=args.init_from, init_backbone=args.init_backbone, overwrite=args.overwrite,
-                            max_seconds=None if args.max_seconds is None else args.max_seconds - (time.time() - t0))
+                            init_transformer=args.init_transformer, max_seconds=None if args.max_seconds is None else args.max_seconds - (time.time() - t0))
     return train.fit(ds, cfg, ocfg, tcfg, args.out, resume=args.resume, stop_at=args.stop_at, eval_fn=eval_fn,
                      progress=not args.no_progress, init_from=args.init_from, init_backbone=args.init_backbone,
-                     max_seconds=None if args.max_seconds is None else args.max_seconds - (time.time() - t0),
+                     init_transformer=args.init_transformer, max_seconds=None if args.max_seconds is None else args.max_seconds - (time.time() - t0),
                      overwrite=args.overwrite)
 
 

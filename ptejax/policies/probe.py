@@ -142,15 +142,17 @@ def save(path, res: dict):
 
 
 def backbone_params(path, cfg: act.ACTConfig) -> dict:
-    """The image backbone of a saved probe, for a model `cfg` of the same layout (CheckpointError otherwise)."""
+    """The image backbone of a saved probe or state estimator, for a model `cfg` of the same layout
+    (CheckpointError otherwise)."""
     flat, meta = checkpoint.read(path)
-    if meta.get("kind") != "perception_probe":
-        raise checkpoint.CheckpointError(f"{path}: not a perception probe (kind {meta.get('kind')!r})")
+    if meta.get("kind") not in ("perception_probe", "state_estimator"):
+        raise checkpoint.CheckpointError(f"{path}: not a perception probe or state estimator (kind {meta.get('kind')!r})")
     want = {k: list(v) if isinstance(v, tuple) else v for k, v in cfg.to_dict().items() if k in LAYOUT}  # as JSON
     got = meta.get("layout", {})
     diff = [f"{k}: probe {got.get(k)!r}, model {v!r}" for k, v in want.items() if got.get(k) != v]
     if diff:  # conv kernels fit any image size: the shapes alone would not catch another resolution
         raise checkpoint.CheckpointError(f"{path}: the probe's image layout is not this model's: " + "; ".join(diff))
+    flat = {k: v.astype(np.float32) if v.dtype == np.float16 else v for k, v in flat.items()}  # a half-size file
     like = {"params": {"backbone": jax.eval_shape(lambda: act.init(jax.random.PRNGKey(0), cfg))["backbone"]}}
     return jax.tree.map(jnp.asarray, checkpoint.build(flat, like, path, strict=False)["params"]["backbone"])
 

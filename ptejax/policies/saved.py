@@ -109,6 +109,38 @@ def warm_start(path, cfg, key=None) -> tuple:
     return params, norm
 
 
+def transfer(path, cfg, fresh: dict) -> tuple:
+    """(params, norm, taken) for a model `cfg` of another input set, started from the saved policy at `path`.
+
+    Every leaf whose path and shape match is the saved policy's (the transformer, queries, head, CVAE, pose
+    projection); the rest stays `fresh` (e.g. the image backbone and projection of an image policy started from
+    a state policy). `pos` keeps the saved rows of the tokens both models share (latent, then poses); the
+    image tokens' rows stay fresh. norm: the saved policy's pose and action statistics (the decoder's scale).
+    """
+    params, pcfg, norm = load(path)
+    if (pcfg.d_model, pcfg.n_obs, pcfg.chunk, pcfg.action_dim) != (cfg.d_model, cfg.n_obs, cfg.chunk, cfg.action_dim):
+        raise checkpoint.CheckpointError(
+            f"{path}: cannot transfer to this model: d_model, n_obs, chunk, action_dim "
+            f"{(pcfg.d_model, pcfg.n_obs, pcfg.chunk, pcfg.action_dim)} against {(cfg.d_model, cfg.n_obs, cfg.chunk, cfg.action_dim)}")
+    src = {"/".join(str(getattr(k, "key", k)) for k in kp): v for kp, v in jax.tree_util.tree_leaves_with_path(params)}
+    taken = []
+
+    def pick(kp, new):
+        name = "/".join(str(getattr(k, "key", k)) for k in kp)
+        old = src.get(name)
+        if old is not None and old.shape == new.shape:
+            taken.append(name)
+            return jnp.asarray(old, new.dtype)
+        if name == "pos" and old is not None:  # rows of [latent, poses] (act.obs_tokens puts them first)
+            shared = 1 + cfg.n_obs
+            taken.append(f"pos[:{shared}]")
+            return new.at[:shared].set(jnp.asarray(old[:shared], new.dtype))
+        return new
+
+    out = jax.tree_util.tree_map_with_path(pick, fresh)
+    return out, {k: norm[k] for k in ("pose", "action")}, taken
+
+
 def compose(state_policy, estimator_file, dst, half: bool = False, hold: float = 0.0,
             tracking: track.TrackConfig | None = None) -> act.ACTConfig:
     """Write a perceive-then-act camera policy: the policy at `state_policy` reading, at every step, the

@@ -164,7 +164,8 @@ def check_info(out, info, resume):
 
 
 def fit(ds, cfg, ocfg, tcfg, replicas, out_dirs, *, resume=False, stop_at=None, eval_fn=None, devices=None,
-        progress=True, log=print, max_seconds=None, init_from=None, init_backbone=None, overwrite=False):
+        progress=True, log=print, max_seconds=None, init_from=None, init_backbone=None, overwrite=False,
+        init_transformer=None):
     """train.fit for K = len(replicas) runs at once, replica r into out_dirs[r]. Returns the stacked TrainState.
 
     cfg/ocfg/tcfg are the base run's; each Replica overrides its values (train.fit's arguments otherwise).
@@ -200,7 +201,7 @@ def fit(ds, cfg, ocfg, tcfg, replicas, out_dirs, *, resume=False, stop_at=None, 
     for out, (c, o, t) in zip(outs, runs):
         out.mkdir(parents=True, exist_ok=True)
         k_init, k_train = train.run_keys(t.seed)
-        warm, norm_ds = train.start_params(k_init, c, ds, init_from, init_backbone, log)
+        warm, norm_ds = train.start_params(k_init, c, ds, init_from, init_backbone, log, init_transformer)
         states.append(train.start_state(out, c, o, t, norm_ds, k_init, resume, log, warm, overwrite))
         keys.append(k_train)
     ds = norm_ds  # a warm start's normalisation (the same for every replica)

@@ -297,12 +297,17 @@ def sigterm_raises():
         signal.signal(signal.SIGTERM, previous)
 
 
-def start_params(key, cfg, ds, init_from=None, init_backbone=None, log=print) -> tuple:
+def start_params(key, cfg, ds, init_from=None, init_backbone=None, log=print, init_transformer=None) -> tuple:
     """(params a fresh run starts from, or None for act.init(key, cfg); ds with the normalisation to use).
 
-    init_from: a saved policy (a warm start; its normalisation too). init_backbone: a perception probe
-    whose image backbone replaces the fresh or warm one."""
+    init_from: a saved policy (a warm start; its normalisation too). init_backbone: a perception probe or
+    state estimator whose image backbone replaces the fresh or warm one. init_transformer: a saved policy
+    of other inputs (e.g. a state policy) whose matching leaves start this one (saved.transfer)."""
     warm = None
+    if init_transformer is not None:
+        warm, norm, taken = saved.transfer(init_transformer, cfg, act.init(key, cfg))
+        ds = dataclasses.replace(ds, norm={**ds.norm, **norm})
+        log(f"transfer from {init_transformer}: {len(taken)} leaves and its pose/action normalisation")
     if init_from is not None:
         warm, norm = saved.warm_start(init_from, cfg, jax.random.fold_in(key, 1))
         if not cfg.use_state:  # the state is not an input: keep this data's stats (another task's size)
@@ -311,7 +316,7 @@ def start_params(key, cfg, ds, init_from=None, init_backbone=None, log=print) ->
         log(f"warm start: params and normalisation from {init_from}, fresh optimiser state")
     if init_backbone is not None:
         warm = {**(act.init(key, cfg) if warm is None else warm), "backbone": probe.backbone_params(init_backbone, cfg)}
-        log(f"image backbone from the perception probe {init_backbone}")
+        log(f"image backbone from {init_backbone}")
     return warm, ds
 
 
@@ -350,7 +355,8 @@ class Best:
 
 
 def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=None, mesh=None,
-        progress=True, log=print, max_seconds=None, init_from=None, init_backbone=None, overwrite=False) -> TrainState:
+        progress=True, log=print, max_seconds=None, init_from=None, init_backbone=None, overwrite=False,
+        init_transformer=None) -> TrainState:
     """Train on `ds`, writing out_dir/{config.json, loss.csv, loss.png, ckpt/, eval.csv, ckpt_best/}.
 
     Args:
@@ -365,8 +371,9 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
       init_from: a saved policy (checkpoint or export) to start the params from (a warm start: fresh
         optimiser, schedule from step 0); the run then uses that policy's normalisation statistics,
         so the continued model sees its inputs scaled as before.
-      init_backbone: a saved perception probe (probe.save) of this model's image layout whose backbone
-        replaces the fresh (or warm) one: a pretrained image backbone.
+      init_backbone: a saved perception probe (probe.save) or state estimator of this model's image layout
+        whose backbone replaces the fresh (or warm) one: a pretrained image backbone.
+      init_transformer: a saved policy of other inputs whose matching leaves start this model (saved.transfer).
     Raises:
       NonFiniteError: a non-finite loss or gradient norm (loss.csv shows it; ckpt/ holds the last finite state).
     """
@@ -382,7 +389,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     if cfg.use_images and 2 * tcfg.aug_shift >= min(cfg.image_hw):
         raise ValueError(f"aug_shift={tcfg.aug_shift}: must be below half the image size {cfg.image_hw}")
     k_init, k_train = run_keys(tcfg.seed)
-    warm, ds = start_params(k_init, cfg, ds, init_from, init_backbone, log)
+    warm, ds = start_params(k_init, cfg, ds, init_from, init_backbone, log, init_transformer)
     state = start_state(out, cfg, ocfg, tcfg, ds, k_init, resume, log, warm, overwrite)
     state = distributed.put_lanes(state, replicated(mesh))
     start, end = int(state.opt.step), min(tcfg.steps, stop_at or tcfg.steps)
