@@ -45,3 +45,20 @@ def test_camera_policy_reads_images_and_pose_only():
         assert all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in pairs), part
     assert "estimator" in params and "estimator" not in state_params
     assert act.count_params(state_params) > 5e5
+
+
+def test_end_to_end_policy_reads_its_own_pixels():
+    """assets/policy_e2e: ACT on pose + images, no state input, no estimator, from the default demonstrator."""
+    path = ROOT / "assets" / "policy_e2e"
+    params, cfg, norm = saved.load(path)
+    assert cfg.use_images and cfg.reads_images and not cfg.use_state and not cfg.state_from_images
+    assert cfg.image_hw == (48, 64) and "estimator" not in params and "state_proj" not in params
+    assert "backbone" in params and "img_proj" in params
+    meta = checkpoint.read(saved.resolve(path))[1]
+    exp = meta["data"]["config"]["collector"]["expert"]
+    assert (exp["grasp_dwell"], exp["release_dwell"], exp["speed"]) == (0.35, 0.35, 0.195)
+    assert meta["data"]["config"]["collector"]["render_state"]  # images rendered in the train step
+    records = evaluate.training_resets(meta)
+    assert {(r["purpose"], r["seed"]) for r in records if r["purpose"] != keys.UNKNOWN} == {("demo", 5)}
+    for seed in (0, 1):  # the seeds of its table
+        evaluate.check_policy(path, seed, warn=lambda s: None)
