@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Device job (one call, < 9.5 min): the rest of the clean-seed record. The four-block camera policy at f = 0 on
+# Device job (< 9.5 min a call; on a fresh machine, with no compilation cache, two stages a call at most): the rest of the clean-seed record. The four-block camera policy at f = 0 on
 # evaluation seed 0 (200 episodes) and, in a run of its own, the teleoperator-like demonstrator on the same resets;
 # bench_sweep's four ratios (state policy; C loop in one process and in one per core) with room for sixteen
 # processes' compiles; and the single-block camera policy's outcome agreement across batch sizes on ONE card with
@@ -13,11 +13,11 @@ FB="python experiments/four_block.py --policy assets/policy_four_camera --f 0 --
 S="python experiments/sweep_f.py --f 0 --condition all --videos 0 --full --policy assets/policy_camera --seed 0"
 for stage in $STAGES; do
   case $stage in
-    four) run $(( 130 + SLACK )) $FB --episodes $EPISODES --expert-episodes 0 --out $R/four_s0 ;;
-    expert) run $(( 150 + SLACK )) $FB --episodes 1 --expert-episodes $EPISODES --out $R/four_s0_expert ;;
+    four) run $(( 280 + SLACK )) $FB --episodes $EPISODES --expert-episodes 0 --out $R/four_s0 ;;
+    expert) run $(( 260 + SLACK )) $FB --episodes 1 --expert-episodes $EPISODES --out $R/four_s0_expert ;;
     det) for b in $(( EPISODES / 2 )) $EPISODES $(( 2 * EPISODES )); do
            run $(( 110 + SLACK )) $S --episodes $b --out $R/cam_s0_b${b}_det; done ;;
-    bench) run $(( 240 + SLACK )) python benchmarks/bench_sweep.py --policy assets/policy --lanes 1000 --steps 300 \
+    bench) run $(( 420 + SLACK )) python benchmarks/bench_sweep.py --policy assets/policy --lanes 1000 --steps 300 \
              --seq-steps 300 --out $R/bench_sweep_state.json ;;
     *) log "unknown stage $stage (allowed: four det expert bench)" ;;
   esac

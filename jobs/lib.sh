@@ -10,6 +10,6 @@ run() {  # run LIMIT CMD...: at most LIMIT s and never past the deadline; packs 
   local t=$1; shift; local left=$(( DEADLINE - ($(date +%s) - T0) ))
   [ $left -lt 20 ] && { log "skipped (deadline): $*"; return; }
   [ $t -gt $left ] && t=$left
-  log "[${t}s] $*"; timeout $t "$@" 2>&1 | grep -v -i 'warp\|it/s\]' | tee -a $R/log.txt; pack; }
+  log "[${t}s] $*"; timeout -k 15 $t "$@" 2>&1 | grep -v -i 'warp\|it/s\]' | tee -a $R/log.txt; pack; }
 trap pack EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $R/log.txt
