@@ -122,11 +122,11 @@ def transfer(path, cfg, fresh: dict) -> tuple:
         raise checkpoint.CheckpointError(
             f"{path}: cannot transfer to this model: d_model, n_obs, chunk, action_dim "
             f"{(pcfg.d_model, pcfg.n_obs, pcfg.chunk, pcfg.action_dim)} against {(cfg.d_model, cfg.n_obs, cfg.chunk, cfg.action_dim)}")
-    src = {"/".join(str(getattr(k, "key", k)) for k in kp): v for kp, v in jax.tree_util.tree_leaves_with_path(params)}
+    src = checkpoint.flatten(params)
     taken = []
 
     def pick(kp, new):
-        name = "/".join(str(getattr(k, "key", k)) for k in kp)
+        name = "/".join(checkpoint.key_name(k) for k in kp)
         old = src.get(name)
         if old is not None and old.shape == new.shape:
             taken.append(name)
