@@ -90,3 +90,9 @@ def test_start_params_takes_transformer_and_estimator_backbone(state_policy, tmp
     other = act.preset("tiny", use_images=True, use_state=False, state_dim=S, image_hw=(24, 24))
     with pytest.raises(checkpoint.CheckpointError, match="image_hw"):
         probe.backbone_params(tmp_path / "est.npz", other)
+
+
+def test_two_starts_of_the_params_are_refused(state_policy):
+    folder, _, _ = state_policy
+    with pytest.raises(ValueError, match="one start of the params"):
+        train.start_params(jax.random.PRNGKey(0), image_cfg(), None, init_from=folder, init_transformer=folder)
