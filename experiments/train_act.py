@@ -255,15 +255,15 @@ def main(argv=None):
           f"{act.forward_flops(cfg) / 1e9:.3f} GFLOP forward/example; step {args.step}, lr {ocfg.lr:.3g}")
     say(f"data: {ds.lengths.size} episodes, {ds.lengths.sum()} steps; "
           f"{len(jax.local_devices())} device(s): {jax.local_devices()[0].device_kind}")
+    left = None if args.max_seconds is None else args.max_seconds - (time.time() - t0)
     if reps is not None:  # K runs at once, each a run of its own in OUT/replica{r}
         return replicas.fit(ds, cfg, ocfg, tcfg, reps, [Path(args.out) / f"replica{r}" for r in range(len(reps))],
                             resume=args.resume, stop_at=args.stop_at, eval_fn=eval_fn, progress=not args.no_progress,
                             init_from=args.init_from, init_backbone=args.init_backbone, overwrite=args.overwrite,
-                            init_transformer=args.init_transformer, max_seconds=None if args.max_seconds is None else args.max_seconds - (time.time() - t0))
+                            init_transformer=args.init_transformer, max_seconds=left)
     return train.fit(ds, cfg, ocfg, tcfg, args.out, resume=args.resume, stop_at=args.stop_at, eval_fn=eval_fn,
                      progress=not args.no_progress, init_from=args.init_from, init_backbone=args.init_backbone,
-                     init_transformer=args.init_transformer, max_seconds=None if args.max_seconds is None else args.max_seconds - (time.time() - t0),
-                     overwrite=args.overwrite)
+                     init_transformer=args.init_transformer, max_seconds=left, overwrite=args.overwrite)
 
 
 def cli() -> int:

@@ -118,10 +118,10 @@ def transfer(path, cfg, fresh: dict) -> tuple:
     image tokens' rows stay fresh. norm: the saved policy's pose and action statistics (the decoder's scale).
     """
     params, pcfg, norm = load(path)
-    if (pcfg.d_model, pcfg.n_obs, pcfg.chunk, pcfg.action_dim) != (cfg.d_model, cfg.n_obs, cfg.chunk, cfg.action_dim):
-        raise checkpoint.CheckpointError(
-            f"{path}: cannot transfer to this model: d_model, n_obs, chunk, action_dim "
-            f"{(pcfg.d_model, pcfg.n_obs, pcfg.chunk, pcfg.action_dim)} against {(cfg.d_model, cfg.n_obs, cfg.chunk, cfg.action_dim)}")
+    fields = ("d_model", "n_obs", "chunk", "action_dim")
+    have, want = (tuple(getattr(c, f) for f in fields) for c in (pcfg, cfg))
+    if have != want:
+        raise checkpoint.CheckpointError(f"{path}: cannot transfer to this model: {', '.join(fields)} {have} against {want}")
     src = checkpoint.flatten(params)
     taken = []
 

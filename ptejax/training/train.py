@@ -304,7 +304,8 @@ def start_params(key, cfg, ds, init_from=None, init_backbone=None, log=print, in
     state estimator whose image backbone replaces the fresh or warm one. init_transformer: a saved policy
     of other inputs (e.g. a state policy) whose matching leaves start this one (saved.transfer)."""
     if init_from is not None and init_transformer is not None:
-        raise ValueError(f"init_from={init_from} and init_transformer={init_transformer}: one start of the params, not two")
+        raise ValueError(f"init_from={init_from} and init_transformer={init_transformer}: "
+                         "one start of the params, not two")
     warm = None
     if init_transformer is not None:
         warm, norm, taken = saved.transfer(init_transformer, cfg, act.init(key, cfg))
