@@ -24,7 +24,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 
@@ -220,7 +219,7 @@ def fit(ds, cfg, ocfg, tcfg, replicas, out_dirs, *, resume=False, stop_at=None, 
     fields = runlog.LOG_FIELDS + ("aux",) * bool(cfg.aux_state_weight)
     loss_logs, eval_logs, bests = [], [], []
     for out, meta, info in zip(outs, metas, infos):
-        io.write_json(out / "config.json", meta)
+        io.write_json(out / "config.json", {**meta, "start": train.starts(init_from, init_backbone, init_transformer)})
         io.write_json(out / INFO, info)
         loss_logs.append(runlog.StepLog(out / "loss.csv", start, fields))
         eval_logs.append(runlog.StepLog(out / "eval.csv", start))

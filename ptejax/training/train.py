@@ -297,6 +297,12 @@ def sigterm_raises():
         signal.signal(signal.SIGTERM, previous)
 
 
+def starts(init_from=None, init_backbone=None, init_transformer=None) -> dict:
+    """What a run's params started from, for its config.json ({} for a fresh init)."""
+    given = (("init_from", init_from), ("init_backbone", init_backbone), ("init_transformer", init_transformer))
+    return {k: str(v) for k, v in given if v is not None}
+
+
 def start_params(key, cfg, ds, init_from=None, init_backbone=None, log=print, init_transformer=None) -> tuple:
     """(params a fresh run starts from, or None for act.init(key, cfg); ds with the normalisation to use).
 
@@ -397,8 +403,7 @@ def fit(ds, cfg, ocfg, tcfg, out_dir, *, resume=False, stop_at=None, eval_fn=Non
     state = distributed.put_lanes(state, replicated(mesh))
     start, end = int(state.opt.step), min(tcfg.steps, stop_at or tcfg.steps)
     meta = run_meta(cfg, ocfg, tcfg, ds)
-    starts = (("init_from", init_from), ("init_backbone", init_backbone), ("init_transformer", init_transformer))
-    io.write_json(out / "config.json", {**meta, "start": {k: str(v) for k, v in starts if v is not None}})
+    io.write_json(out / "config.json", {**meta, "start": starts(init_from, init_backbone, init_transformer)})
     dev_ds = with_renderer(datasets.to_device(ds, replicated(mesh)), ds, cfg, replicated(mesh), tcfg.render_aug)
     loss_log = runlog.StepLog(out / "loss.csv", start, runlog.LOG_FIELDS + ("aux",) * bool(cfg.aux_state_weight))
     eval_log = runlog.StepLog(out / "eval.csv", start)
