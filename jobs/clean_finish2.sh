@@ -3,7 +3,8 @@
 # evaluation seed 0 (200 episodes) and, in a run of its own, the teleoperator-like demonstrator on the same resets;
 # bench_sweep's four ratios (state policy; C loop in one process and in one per core) with room for sixteen
 # processes' compiles; and the single-block camera policy's outcome agreement across batch sizes on ONE card with
-# deterministic kernels (100 and 400 lanes; 200 comes from the four-block-free part of the same call).
+# deterministic kernels (100 and 400 lanes; 200 comes from the four-block-free part of the same call); with
+# STAGES="bench benchimg" the same four ratios for the end-to-end image policy (the C loop's images by ptejax's renderer).
 #   carry: [".whl"];  R=results/clean2 OUT=$OUT bash jobs/clean_finish2.sh
 #   STAGES="det" SLACK=900 DEADLINE=4000 EPISODES=4 OUT=/tmp/cf R=/tmp/cf/r bash jobs/clean_finish2.sh   (CPU check)
 set -uo pipefail
@@ -19,7 +20,9 @@ for stage in $STAGES; do
            run $(( 110 + SLACK )) $S --episodes $b --out $R/cam_s0_b${b}_det; done ;;
     bench) run $(( 420 + SLACK )) python benchmarks/bench_sweep.py --policy assets/policy --lanes 1000 --steps 300 \
              --seq-steps 300 --out $R/bench_sweep_state.json ;;
-    *) log "unknown stage $stage (allowed: four det expert bench)" ;;
+    benchimg) run $(( 360 + SLACK )) python benchmarks/bench_sweep.py --policy assets/policy_e2e --lanes 1000 --steps 300 \
+             --seq-steps 300 --out $R/bench_sweep_image.json ;;
+    *) log "unknown stage $stage (allowed: four det expert bench benchimg)" ;;
   esac
 done
 log done
