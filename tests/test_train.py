@@ -658,6 +658,17 @@ def test_train_time_sums_resumed_legs():
     np.testing.assert_allclose(et, [20, 42])
 
 
+def test_curve_gap_compares_only_the_steps_both_logged():
+    # a logged every 10 steps, b every 20; on their shared steps 0, 20, 40 b is 2, 4, 5 and a is 1 % and 10 % off
+    a = (np.arange(0, 50, 10), np.array([2.0, 9.0, 4.04, 9.0, 5.5]))
+    b = (np.array([0, 20, 40]), np.array([2.0, 4.0, 5.0]))
+    g = runlog.curve_gap(a, b)
+    assert g["steps"] == 3
+    np.testing.assert_allclose([g["max_rel"], g["mean_rel"]], [0.1, 0.11 / 3])
+    with pytest.raises(ValueError, match="no logged step"):
+        runlog.curve_gap((np.array([1]), np.array([1.0])), (np.array([2]), np.array([1.0])))
+
+
 @pytest.mark.slow  # one four-block env compile (~30 s)
 def test_shipped_four_block_policy_heads_for_the_first_block():
     """assets/policy_four_state: per-block state tokens; from a fresh four-block reset the chunk it predicts

@@ -28,16 +28,6 @@ def curve(run) -> tuple:
     return np.array([r["step"] for r in rows]), np.array([r["loss"] for r in rows])
 
 
-def gap(a, b) -> dict:
-    """Largest and mean |a - b| / |b| over the steps both curves logged."""
-    steps = np.intersect1d(a[0], b[0])
-    if not len(steps):
-        raise SystemExit("two runs share no logged step: were they trained with the same --log-every?")
-    x, y = (c[1][np.searchsorted(c[0], steps)] for c in (a, b))
-    rel = np.abs(x - y) / np.maximum(np.abs(y), 1e-12)
-    return {"max_rel": float(rel.max()), "mean_rel": float(rel.mean()), "steps": int(len(steps))}
-
-
 def final(c, tail: int) -> float:
     """Mean loss of the last `tail` logged rows."""
     return float(c[1][-tail:].mean())
@@ -64,8 +54,8 @@ def main(argv=None):
         raise SystemExit(f"{args.replicas}: no replica* folders")
     rc = {seed_of(d): curve(d) for d in reps}
     sc = {seed_of(d): curve(d) for d in args.singles}
-    twins = {s: gap(rc[s], sc[s]) for s in sorted(rc) if s in sc}
-    cross = [gap(sc[a], sc[b]) for a, b in itertools.combinations(sorted(sc), 2)]
+    twins = {s: runlog.curve_gap(rc[s], sc[s]) for s in sorted(rc) if s in sc}
+    cross = [runlog.curve_gap(sc[a], sc[b]) for a, b in itertools.combinations(sorted(sc), 2)]
     finals_r, finals_s = {s: final(c, args.tail) for s, c in rc.items()}, {s: final(c, args.tail) for s, c in sc.items()}
     spread = float(np.std(list(finals_r.values()), ddof=1)) if len(finals_r) > 1 else None
     out = {

@@ -53,6 +53,16 @@ def read_rows(path) -> list:
         return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
+def curve_gap(a, b) -> dict:
+    """Largest and mean |a - b| / |b| of two (steps, values) curves over the steps both logged."""
+    steps = np.intersect1d(a[0], b[0])
+    if not len(steps):
+        raise ValueError("the two curves share no logged step (trained with different --log-every?)")
+    x, y = (np.asarray(c[1])[np.searchsorted(c[0], steps)] for c in (a, b))
+    rel = np.abs(x - y) / np.maximum(np.abs(y), 1e-12)
+    return {"max_rel": float(rel.max()), "mean_rel": float(rel.mean()), "steps": int(len(steps))}
+
+
 def plot_run(out_dir, png_name="loss.png"):
     """Loss, L1 and KL against step (log scale) and, if evaluated, success with 95 % Wilson intervals."""
     import matplotlib
