@@ -2,7 +2,8 @@
 
     python tools/pool_sweeps.py results/X/teleop_s0 results/X/teleop_s1 --out results/X/pooled
 
-Each RUN is a sweep_f output folder (episodes.csv, results.json). Writes OUT/table.csv (per variant and f:
+Each RUN is a sweep_f output folder (episodes.csv, results.json); runs of one seed may hold other f values
+(an episode given twice is refused). Writes OUT/table.csv (per variant and f:
 episodes, success and placed with 95 % Wilson intervals, time over successes and over all episodes, a
 failure charged the horizon, speed-ups both ways), OUT/table.md (beside the paper's row) and OUT/table1.png.
 """
@@ -67,15 +68,17 @@ def main(argv=None) -> int:
             print(f"pool_sweeps.py: {run}: {e}; expected a sweep_f output folder", file=sys.stderr)
             return 1
         cfg = res["config"]
-        if cfg["seed"] in runs:
-            print(f"pool_sweeps.py: {run}: seed {cfg['seed']} given twice", file=sys.stderr)
-            return 1
         h = cfg["max_steps"] / cfg["ctrl_hz"]
         if horizon not in (None, h):
             print(f"pool_sweeps.py: {run}: horizon {h} s differs from {horizon} s", file=sys.stderr)
             return 1
-        runs[cfg["seed"]], horizon, paper = rows, h, res.get("paper", {})
-    table = pooled.pool(runs, horizon)
+        runs.setdefault(cfg["seed"], []).extend(rows)  # one seed's f values may come from several runs
+        horizon, paper = h, res.get("paper", {})
+    try:
+        table = pooled.pool(runs, horizon)
+    except ValueError as e:  # an episode given twice: the same (seed, variant, f) in two runs
+        print(f"pool_sweeps.py: {e}", file=sys.stderr)
+        return 1
     out = Path(args.out)
     io.write_csv(out / "table.csv", table)
     io.atomic_write(out / "table.md", lambda f: f.write(markdown(table, paper)))
