@@ -24,7 +24,7 @@ from ptejax.sim import env
 from ptejax.policies import fit, saved
 from ptejax.closedloop import evaluate, rollout, sweep
 
-DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy_camera_teleop"  # cameras + arm pose
+DEFAULT_POLICY = Path(__file__).resolve().parent.parent / "assets" / "policy_e2e"  # ACT on its cameras + arm pose
 PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20: (2.418, 75)}
 
 

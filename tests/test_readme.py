@@ -64,9 +64,9 @@ def test_readme_figures_are_the_assets_own():
 def test_a_planted_figure_is_caught():
     """The check itself: a changed figure, a figure moved away from its asset, a figure beside two assets."""
     readme = (ROOT / "README.md").read_text()
-    assert "92.8 % [90.5, 94.6]" in readme and "| 0 | 7.20 s, 88.5 % [83.3, 92.2]" in readme
+    assert "92.8 % [90.5, 94.6]" in readme and "| 0 | 7.30 s, 89.0 % [85.6, 91.7]" in readme
     assert disagreements(readme.replace("92.8 % [90.5, 94.6]", "92.9 % [90.5, 94.6]"), asset_readme)
-    assert disagreements(readme.replace("| 0 | 7.20 s, 88.5 % [83.3, 92.2]", "| 0 | 7.20 s, 88.6 % [83.3, 92.2]"), asset_readme)
+    assert disagreements(readme.replace("| 0 | 7.30 s, 89.0 % [85.6, 91.7]", "| 0 | 7.30 s, 89.1 % [85.6, 91.7]"), asset_readme)
     assert disagreements("A figure alone: 92.8 % [90.5, 94.6].", asset_readme)
     assert disagreements("`assets/policy` and `assets/policy_camera`: 92.8 % [90.5, 94.6].", asset_readme)
     assert disagreements("`assets/policy_camera`: 92.8 % [90.5, 94.6].", asset_readme) == []
@@ -95,9 +95,9 @@ def table1_mismatches(readme: str) -> list[str]:
 def test_table1_is_its_raw_table():
     readme = (ROOT / "README.md").read_text()
     assert table1_mismatches(readme) == []
-    assert table1_mismatches(readme.replace("| 10 | 3.60 s, 90.0 % [85.1, 93.4]", "| 10 | 3.60 s, 90.1 % [85.1, 93.4]"))
-    assert table1_mismatches(readme.replace("2.43 s, 57.0 % [50.1, 63.7]", "2.40 s, 57.0 % [50.1, 63.7]"))
-    assert table1_mismatches(readme.replace("| 4.74 s |", "| 4.75 s |"))
+    assert table1_mismatches(readme.replace("| 10 | 3.64 s, 94.2 % [91.5, 96.1]", "| 10 | 3.64 s, 94.3 % [91.5, 96.1]"))
+    assert table1_mismatches(readme.replace("1.52 s, 54.5 % [49.6, 59.3]", "1.50 s, 54.5 % [49.6, 59.3]"))
+    assert table1_mismatches(readme.replace("| 4.30 s |", "| 4.31 s |"))
 
 
 def test_readme_starts_with_the_two_commands():
