@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ptejax.util import io, runlog
+from ptejax.util import cli, io, runlog
 
 
 def curve(run) -> tuple:
@@ -46,7 +46,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("replicas", help="train_act.py --replicas K output folder (replica0, replica1, ...)")
     p.add_argument("singles", nargs="+", help="separate runs of the same recipe")
-    p.add_argument("--tail", type=int, default=5, help="logged rows averaged for the final loss")
+    p.add_argument("--tail", type=cli.int_at_least(1), default=5, help="logged rows averaged for the final loss")
     p.add_argument("--out", required=True, help="JSON path (a PNG beside it)")
     args = p.parse_args(argv)
     reps = sorted(Path(args.replicas).glob("replica[0-9]*"), key=lambda d: int(d.name[len("replica"):]))
