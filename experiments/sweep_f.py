@@ -29,14 +29,14 @@ PAPER = {0: (7.274, 100), 5: (5.480, 100), 10: (4.024, 100), 15: (3.214, 95), 20
 
 
 def run(policy_path: str, fs: list[int], episodes: int, task: str, condition: str, m: float, seed: int,
-        variants=("pte",)):
+        variants=("pte",), purpose: str = "eval"):
     """Run the whole sweep (variant x f x episode lanes) as one program; returns (per-episode arrays, wall s, world)."""
     params, act_cfg, norm = saved.load(policy_path)
     world = env.make(env.EnvConfig(task=task, **act_cfg.env_images))
     lay = sweep.layout(variants, fs, episodes)
     t0 = time.time()
     out = rollout.policy_episodes(world, saved.spec(policy_path, act_cfg), params, norm,
-                                  sweep.episode_keys(seed, lay["episode"]), sweep.conditions(lay["episode"], condition),
+                                  sweep.episode_keys(seed, lay["episode"], purpose), sweep.conditions(lay["episode"], condition),
                                   sweep.lanes(lay, m), world.cfg.max_steps)
     out = jax.tree.map(lambda x: np.asarray(x)[:lay["n"]], out)
     out["f"], out["variant"], out["episode"] = (lay[k][:lay["n"]] for k in ("f", "variant", "episode"))
@@ -95,6 +95,8 @@ def main():
     p.add_argument("--condition", default="basic", choices=list(env.CONDITIONS) + ["all"])
     p.add_argument("--m", type=cli.finite(), default=0.05, help="ensemble weight slope (paper: 0.05)")
     p.add_argument("--seed", type=cli.seed(), default=0)
+    p.add_argument("--purpose", default="eval", choices=sweep.PURPOSES,
+                   help="whose resets: eval (tables) or select (choosing among candidates, apart from every eval seed)")
     p.add_argument("--videos", type=cli.int_at_least(0), default=1, help="videos per f (0: none)")
     p.add_argument("--variants", nargs="+", default=["pte"], choices=sweep.VARIANTS,
                    help="pte (the paper) and/or grip_now (extension: grippers follow the f = 0 ensemble while "
@@ -117,7 +119,8 @@ def main():
         fit.check_saved(args.policy, args.task)
         _, act_cfg, _ = saved.load(args.policy)
         sweep.validate(args.f, args.m, args.episodes, act_cfg.chunk)
-        evaluate.check_policy(args.policy, args.seed)  # never on resets it was trained on
+        if args.purpose == "eval":
+            evaluate.check_policy(args.policy, args.seed)  # never on resets it was trained on
     except ValueError as e:
         p.error(str(e))
     on_cpu = jax.default_backend() == "cpu"
@@ -127,7 +130,7 @@ def main():
         say(f"CPU backend: running a small sweep ({len(args.f)} f x {episodes} episodes) instead of "
             f"{len(args.f)} x {args.episodes}; pass --full for the whole default.")
     out, wall, world = run(args.policy, args.f, episodes, args.task, args.condition, args.m, args.seed,
-                         args.variants)
+                           args.variants, args.purpose)
     lanes = len(args.variants) * len(args.f) * episodes
     steps = lanes * world.cfg.max_steps
     say(f"{lanes} episodes x {world.cfg.max_steps} steps in {wall:.1f} s incl. compile "
@@ -154,7 +157,7 @@ def main():
         print(f"sweep_f.py: {'warning' if args.allow_bad_actions else 'error'}: {bad}", file=sys.stderr)
         if not args.allow_bad_actions:
             sys.exit(3)
-    if args.videos:
+    if args.videos and args.purpose == "eval":  # videos replay evaluation episodes
         from ptejax.studies import video
         for f in args.f:
             video.policy_video(args.policy, args.task, args.condition, f, args.m, args.seed,

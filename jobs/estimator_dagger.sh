@@ -17,6 +17,9 @@
 #     DEADLINE=5000 OUT=/tmp/dg R=/tmp/dg/r bash jobs/estimator_dagger.sh   (CPU check)
 # STATE_CHUNK: the state policy's episodes a collection (seeds 99, 1099, ...; 640 take ~300 s on an H200).
 # OBATCH: on-policy episodes a batch (480 at once ran an H100 out of memory, a 29.9 GiB allocation; 160 take 70 s).
+# PURPOSE / SELECT_SEED (single block): whose resets each round is measured on, select (default: apart from every
+#   evaluation seed, so the round chosen on them leaves the evaluation seeds clean) or eval. MEASURE0=0: round 0
+#   (the starting estimator) is not measured; TABLE1=0: no Table 1 of the last round.
 # HIDDEN: the estimator readout's hidden units (0: linear). KEYPOINTS: K spatial-softmax keypoints an eye
 #   read instead of the flattened grid (0: the grid; ptejax/nn/keypoints.py). POS_STD: one normalisation scale (m) for block positions.
 # POSED: more resets with the arms posed at random about home (on four blocks, for untouched blocks with the arms
@@ -39,9 +42,9 @@ else
   CLASSIC=${CLASSIC:-400}; DEMO_S=${DEMO_S:-}; EVERY=${EVERY:-1}; EP_S=${EP_S:-}; ONPOLICY=${ONPOLICY:-256}
   STATE_EPS=${STATE_EPS:-256}; ALL_EPISODES=${ALL_EPISODES:-200}; HELD=${HELD:-16}
 fi
-POSED=${POSED:-0}; KEYPOINTS=${KEYPOINTS:-0}; ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
+PURPOSE=${PURPOSE:-select}; SELECT_SEED=${SELECT_SEED:-0}; POSED=${POSED:-0}; KEYPOINTS=${KEYPOINTS:-0}; ITERS=${ITERS:-3}; RESETS=${RESETS:-8192}; STEPS=${STEPS:-30000}; TRAIN_S=${TRAIN_S:-100}; SLACK=${SLACK:-150}
 BATCH=${BATCH:-128}; HIDDEN=${HIDDEN:-0}; POS_STD=${POS_STD-}; OBATCH=${OBATCH:-160}; STATE_CHUNK=${STATE_CHUNK:-640}; NPC=${NPC:-20}; IMAGE_SIZE=${IMAGE_SIZE:-64x48}
-EPISODES=${EPISODES:-100}; PROBE=${PROBE:-assets/probe_small/probe.npz}
+EPISODES=${EPISODES:-100}; TABLE1=${TABLE1:-1}; MEASURE0=${MEASURE0:-1}; PROBE=${PROBE:-assets/probe_small/probe.npz}
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 pack_estimators() { cp $R/est_*.npz $OUT/ 2>/dev/null; true; }
 PACK_EXTRA=pack_estimators
@@ -59,7 +62,7 @@ measure() {  # measure POLICY OUT: f = 0 over the four conditions
   if [ $TASK = four ]; then run $(( 100 + SLACK )) python experiments/four_block.py --policy $1 --f 0 --sweep \
       --episodes $ALL_EPISODES --batch $ALL_EPISODES --expert-episodes 0 ${EP_S:+--seconds $EP_S} --video-f --full --out $2
   else run $(( 50 + SLACK )) python experiments/sweep_f.py --policy $1 --f 0 --episodes $ALL_EPISODES \
-      --condition all --videos 0 --full --out $2; fi; }
+      --condition all --videos 0 --full --purpose $PURPOSE --seed $SELECT_SEED --out $2; fi; }
 [ $DEMOS -eq 0 ] || [ -f $D/manifest.json ] || run $(( 100 + SLACK )) python experiments/collect_demos.py --task $TASK --episodes $DEMOS \
   --batch $(( DEMOS < 500 ? DEMOS : 500 )) --seed 0 ${DEMO_S:+--seconds $DEMO_S} --out $D
 [ $CLASSIC -gt 0 ] && { [ -f $DC/manifest.json ] || run $(( 50 + SLACK )) python experiments/collect_demos.py \
@@ -84,7 +87,7 @@ fi
 for i in $(seq 0 $(( ITERS - 1 ))); do
   j=$(( i + 1 ))
   [ -f $R/policy_$i/ckpt.npz ] || python -c "from ptejax.policies import saved; saved.compose('$POLICY', '$R/est_$i.npz', '$R/policy_$i/ckpt.npz')"
-  [ $i -eq 0 ] && measure $R/policy_0 $R/all0_0
+  [ $i -eq 0 ] && [ $MEASURE0 = 1 ] && measure $R/policy_0 $R/all0_0
   onpolicy $R/policy_$i $ONPOLICY $(( 100 + i )) $R/onpolicy_$i
   [ -f $R/onpolicy_$i/manifest.json ] || { log "no on-policy frames of round $i: stop"; exit 1; }
   sets="$sets $R/onpolicy_$i"
@@ -95,6 +98,6 @@ for i in $(seq 0 $(( ITERS - 1 ))); do
   fi
   measure $R/policy_$j $R/all0_$j
 done
-[ $TASK = single ] && { [ -f $R/table1/results.json ] || run $(( 100 + SLACK )) python experiments/sweep_f.py \
+[ $TASK = single ] && [ $TABLE1 = 1 ] && { [ -f $R/table1/results.json ] || run $(( 100 + SLACK )) python experiments/sweep_f.py \
   --policy $R/policy_$ITERS --f 0 5 10 15 20 --episodes $EPISODES --condition basic --videos 0 --full --out $R/table1; }
 log done

@@ -18,9 +18,14 @@ from ptejax.pte import executor
 VARIANTS = ("pte", "grip_now")  # grip_now (extension): the grippers follow the f = 0 ensemble, the poses f ahead
 
 
-def episode_keys(seed: int, episodes) -> jax.Array:
-    """(E, 2) keys: episode e gets keys.episode("eval", seed, e), in every sweep, video and table."""
-    return keys.episodes("eval", seed, episodes)
+PURPOSES = ("eval", "select")  # evaluation tables, or choosing among candidates (rounds, checkpoints)
+
+
+def episode_keys(seed: int, episodes, purpose: str = "eval") -> jax.Array:
+    """(E, 2) keys: episode e gets keys.episode(purpose, seed, e), in every sweep, video and table."""
+    if purpose not in PURPOSES:
+        raise ValueError(f"purpose {purpose!r}: allowed {list(PURPOSES)}")
+    return keys.episodes(purpose, seed, episodes)
 
 
 def conditions(episodes: np.ndarray, condition: str) -> np.ndarray:
