@@ -58,6 +58,10 @@ def test_episode_episodes_stream_agree_and_evaluation_is_the_eval_purpose():
         np.testing.assert_array_equal(jax.random.fold_in(keys.stream("demo", 2), i), many[j])
     np.testing.assert_array_equal(sweep.episode_keys(1, range(8)), keys.episodes("eval", 1, range(8)))
     assert not np.array_equal(keys.episodes("eval", 1, range(8)), keys.episodes("select", 1, range(8)))
+    # sweep_f --purpose select: choosing among candidates on the selection stream, never on an evaluation seed's
+    np.testing.assert_array_equal(sweep.episode_keys(0, range(8), "select"), keys.episodes("select", 0, range(8)))
+    with pytest.raises(ValueError, match=r"purpose 'demo': allowed \['eval', 'select'\]"):
+        sweep.episode_keys(0, range(8), "demo")
 
 
 def test_bad_purpose_seed_or_index_is_one_clear_line():
