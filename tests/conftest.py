@@ -11,13 +11,6 @@ from ptejax.util import cpu  # noqa: E402
 
 cpu.pin_if_cpu_only()  # before JAX starts its backend
 
-# XLA's CPU backend at optimisation level 0 in the tests (PTEJAX_TEST_XLA_OPT=N for another): the suite's time is
-# mostly compiling (an MJX program 10-100 s), and level 0 compiled a four-block reset test in 37 s against 68 s at
-# the default level, at the same results. Scripts the tests run inherit it through the env.
-_opt = os.environ.get("PTEJAX_TEST_XLA_OPT", "0")
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level={_opt}".strip()
-
 # JAX's persistent compilation cache only on request (PTEJAX_TEST_CACHE=DIR, for warm local reruns): writing
 # some CPU executables into it crashed a cold CI run. Subprocesses of the tests inherit it through the env.
 if os.environ.get("PTEJAX_TEST_CACHE"):
