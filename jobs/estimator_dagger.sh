@@ -53,7 +53,8 @@ D=runs/demos_${TASK}_${DEMOS}_s0; DC=runs/demos_${TASK}_classic_${CLASSIC}_s1
 onpolicy() {  # onpolicy POLICY EPISODES SEED OUT [flags]
   [ -f $4/manifest.json ] || run $(( 50 + SLACK + $2 / 2 )) python experiments/collect_onpolicy.py --policy $1 --episodes $2 \
     --batch $(( $2 < OBATCH ? $2 : OBATCH )) --seed $3 --every $EVERY ${EP_S:+--seconds $EP_S} --out $4 "${@:5}"; }
-train() {  # train OUT INIT_FLAGS...: the estimator on every set so far
+train() {  # train OUT INIT_FLAGS...: the estimator on every set so far (not begun unless its whole limit is left)
+  fits $(( TRAIN_S + SLACK )) || { log "the estimator's training does not fit before the deadline: next call"; exit 0; }
   run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS --posed-resets $POSED \
     --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S --hidden $HIDDEN --keypoints $KEYPOINTS ${POS_STD:+--position-std $POS_STD} "${@:2}" \
     --compose $POLICY --out $1; }

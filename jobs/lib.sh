@@ -11,5 +11,7 @@ run() {  # run LIMIT CMD...: at most LIMIT s and never past the deadline; packs 
   [ $left -lt 20 ] && { log "skipped (deadline): $*"; return; }
   [ $t -gt $left ] && t=$left
   log "[${t}s] $*"; timeout -k 15 $t "$@" 2>&1 | grep -v -i 'warp\|it/s\]' | tee -a $R/log.txt; pack; }
+fits() {  # fits N: N s are left before the deadline (a step that a cut would waste: start it in the next call)
+  [ $(( DEADLINE - ($(date +%s) - T0) )) -ge $1 ]; }
 trap pack EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $R/log.txt
