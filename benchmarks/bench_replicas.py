@@ -19,7 +19,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ptejax.util import cli, cpu, io
+from ptejax.util import cli, cpu, io, profiling
 from ptejax.nn import optim
 from ptejax.data import datasets
 from ptejax.policies import act
@@ -38,6 +38,7 @@ def parse(argv=None):
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--episodes", type=cli.int_at_least(1), default=64, help="synthetic episodes on device")
     p.add_argument("--t-max", type=cli.int_at_least(1), default=120)
+    p.add_argument("--trace", default=None, help="after each row's timing, profile 2 calls into TRACE/<row>: device time by kernel and named scope")
     p.add_argument("--out", default=None, help="JSON path (default: results/bench_replicas/<preset>_b<batch>.json)")
     args = p.parse_args(argv)
     try:
@@ -63,6 +64,16 @@ def timed(call, state, calls, warmup):
     return time.perf_counter() - t, state
 
 
+def traced(call, state, folder, hlo_text, steps) -> dict:
+    """Device time of 2 calls under the profiler: the longest kernels and the time by the model's named scopes."""
+    with jax.profiler.trace(folder, create_perfetto_trace=True):
+        for _ in range(2):
+            state, m = call(state)
+        jax.block_until_ready((state, m))
+    return {"trace_top_ops_2_calls_ms": profiling.top_ops(folder),
+            "trace_by_scope": profiling.trace_by_scope(folder, hlo_text, steps)}
+
+
 def main(argv=None):
     """Time each K and the single run; write and print the JSON."""
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
@@ -86,11 +97,14 @@ def main(argv=None):
     t = time.perf_counter()
     compiled = fn.lower(state, dev_ds, key, **statics, **extra).compile()
     compile_s = time.perf_counter() - t
-    secs, _ = timed(lambda s: compiled(s, dev_ds, key), state, calls, args.warmup)
+    call = lambda s: compiled(s, dev_ds, key)
+    secs, state = timed(call, state, calls, args.warmup)
     single = b * args.steps / secs
     rows.append({"k": 1, "program": "single", "compile_s": round(compile_s, 2), "step_ms": round(1e3 * secs / args.steps, 3),
                  "samples_per_s": round(single, 1), "per_policy_samples_per_s": round(single, 1), "vs_single": 1.0})
-    print(rows[-1], flush=True)
+    if args.trace:  # after the timing: the profiler's own cost stays out of it
+        rows[-1] |= traced(call, state, f"{args.trace}/single", compiled.as_text(), 2 * n)
+    print({k: v for k, v in rows[-1].items() if not k.startswith("trace")}, flush=True)
 
     for k in args.ks:
         reps = [replicas.Replica(seed=r, lr=ocfg.lr * (1 + r)) for r in range(k)]
@@ -104,12 +118,15 @@ def main(argv=None):
         t = time.perf_counter()
         compiled = replicas.jit_replica_steps.lower(state, dev_ds, keys, hyper, **statics).compile()
         compile_s = time.perf_counter() - t
-        secs, _ = timed(lambda s: compiled(s, dev_ds, keys, hyper), state, calls, args.warmup)
+        call = lambda s: compiled(s, dev_ds, keys, hyper)
+        secs, state = timed(call, state, calls, args.warmup)
         agg = k * b * args.steps / secs
         rows.append({"k": k, "program": "replicas", "compile_s": round(compile_s, 2),
                      "step_ms": round(1e3 * secs / args.steps, 3), "samples_per_s": round(agg, 1),
                      "per_policy_samples_per_s": round(agg / k, 1), "vs_single": round(agg / single, 3)})
-        print(rows[-1], flush=True)
+        if args.trace:
+            rows[-1] |= traced(call, state, f"{args.trace}/k{k}", compiled.as_text(), 2 * n)
+        print({k: v for k, v in rows[-1].items() if not k.startswith("trace")}, flush=True)
 
     out = Path(args.out or f"results/bench_replicas/{args.preset}_b{b}{'_bf16' * args.bf16}.json")
     result = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(), "preset": args.preset,

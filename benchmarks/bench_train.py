@@ -17,9 +17,7 @@ persistent cache and exits, so a later run of the same row times the step with a
 """
 
 import argparse
-import collections
 import glob
-import gzip
 import json
 import os
 import time
@@ -174,35 +172,6 @@ def breakdown(cfg, params, dev_ds, batch_size) -> dict:
             "loss_grad_ms": timed(jax.jit(jax.value_and_grad(loss)), params, batch)}
 
 
-def top_ops(trace_dir, n=25) -> list:
-    """[(op name, total ms)] of the n longest device ops in a perfetto trace."""
-    files = sorted(Path(trace_dir).glob("**/*.trace.json.gz"))
-    if not files:
-        return []
-    events = json.load(gzip.open(files[-1]))
-    events = events["traceEvents"] if isinstance(events, dict) else events
-    procs = {e["pid"]: e["args"]["name"] for e in events if e.get("ph") == "M" and e.get("name") == "process_name"}
-    device = {p for p, name in procs.items() if "device" in name.lower() or "gpu" in name.lower()}
-    total = collections.Counter()
-    for e in events:
-        if e.get("ph") == "X" and (not device or e["pid"] in device):
-            total[e["name"]] += e.get("dur", 0) / 1e3
-    return [(name, round(ms, 3)) for name, ms in total.most_common(n)]
-
-
-PARTS = ("sample", "cvae", "backbone", "estimator", "encoder", "decoder", "adamw")  # act's, train's named scopes
-KINDS = ("conv", "group_norm", "attention", "mlp", "layer_norm", "dropout")
-
-
-def scope_profile(trace_dir, hlo_text, steps) -> dict:
-    """Device time per step of the traced calls by the model's named scopes (profiling.by_scope)."""
-    xplanes = sorted(Path(trace_dir).glob("**/*.xplane.pb"))
-    if not xplanes:
-        return {}
-    events = profiling.device_events(str(xplanes[-1]))
-    return profiling.by_scope(events, profiling.hlo_sources(hlo_text), PARTS, KINDS, steps)
-
-
 def bench(args) -> dict:
     """Lower, compile and time one row; returns its results."""
     cfg = model_config(args)
@@ -255,8 +224,8 @@ def bench(args) -> dict:
         with jax.profiler.trace(args.trace, create_perfetto_trace=True):
             state, m = go(state, 2)
             jax.block_until_ready(m)
-        res["trace_top_ops_2_calls_ms"] = top_ops(args.trace)
-        res["trace_by_scope"] = scope_profile(args.trace, compiled.as_text(), 2 * n)
+        res["trace_top_ops_2_calls_ms"] = profiling.top_ops(args.trace)
+        res["trace_by_scope"] = profiling.trace_by_scope(args.trace, compiled.as_text(), 2 * n)
     if args.profile_window:  # the kernels of one call, for ncu's DRAM counters (nothing else in the window)
         import ctypes
         cuda = ctypes.CDLL("libcuda.so.1")

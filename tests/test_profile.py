@@ -97,3 +97,18 @@ def test_train_step_ops_carry_the_model_scopes():
         seen.update(f"{'bwd' if back else 'fwd'} {s}" for s in set(path) & {"attention", "adamw", "group_norm"})
     assert seen["fwd conv"] == 2 * len(cfg.cnn_channels) and seen["bwd conv"] > 0, seen
     assert all(seen[k] for k in ("fwd attention", "bwd attention", "fwd adamw", "fwd group_norm", "bwd group_norm")), seen
+
+
+def test_top_ops_sums_device_events_of_the_newest_trace(tmp_path):
+    import gzip
+    import json
+    events = {"traceEvents": [
+        {"ph": "M", "name": "process_name", "pid": 1, "args": {"name": "/host:CPU"}},
+        {"ph": "M", "name": "process_name", "pid": 2, "args": {"name": "/device:GPU:0"}},
+        {"ph": "X", "pid": 2, "name": "gemm", "dur": 1500}, {"ph": "X", "pid": 2, "name": "fusion", "dur": 400},
+        {"ph": "X", "pid": 2, "name": "gemm", "dur": 500}, {"ph": "X", "pid": 1, "name": "host_op", "dur": 9000}]}
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    with gzip.open(tmp_path / "a" / "b" / "x.trace.json.gz", "wt") as f:
+        json.dump(events, f)
+    assert profile_env.top_ops(tmp_path, n=5) == [("gemm", 2.0), ("fusion", 0.4)]  # ms; the host's op left out
+    assert profile_env.top_ops(tmp_path / "none") == [] and profile_env.trace_by_scope(tmp_path, "", 1) == {}

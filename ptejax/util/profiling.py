@@ -10,7 +10,10 @@ backbone, encoder, decoder, ...; and inside them attention, group_norm, ...), fo
 from __future__ import annotations
 
 import collections
+import gzip
+import json
 import os
+import pathlib
 import re
 
 import numpy as np
@@ -169,3 +172,31 @@ def by_scope(events, sources: dict, parts: tuple, kinds: tuple, steps: int) -> d
             "by_part": rounded(part_ms), "by_kernel_kind": rounded(kind_ms), "by_scope": rounded(cell),
             "unmatched_top": rounded(collections.Counter(dict(unnamed.most_common(12)))),
             "top_kernels": [(k, round(v, 4), where[k]) for k, v in top.most_common(40)]}
+
+
+def top_ops(trace_dir, n=25) -> list:
+    """[(op name, total ms)] of the n longest device ops in a perfetto trace."""
+    files = sorted(pathlib.Path(trace_dir).glob("**/*.trace.json.gz"))
+    if not files:
+        return []
+    events = json.load(gzip.open(files[-1]))
+    events = events["traceEvents"] if isinstance(events, dict) else events
+    procs = {e["pid"]: e["args"]["name"] for e in events if e.get("ph") == "M" and e.get("name") == "process_name"}
+    device = {p for p, name in procs.items() if "device" in name.lower() or "gpu" in name.lower()}
+    total = collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and (not device or e["pid"] in device):
+            total[e["name"]] += e.get("dur", 0) / 1e3
+    return [(name, round(ms, 3)) for name, ms in total.most_common(n)]
+
+
+PARTS = ("sample", "cvae", "backbone", "estimator", "encoder", "decoder", "adamw")  # act's, train's named scopes
+KINDS = ("conv", "group_norm", "attention", "mlp", "layer_norm", "dropout")
+
+
+def trace_by_scope(trace_dir, hlo_text: str, steps: int) -> dict:
+    """Device time per step of the traced calls by the model's named scopes (profiling.by_scope)."""
+    xplanes = sorted(pathlib.Path(trace_dir).glob("**/*.xplane.pb"))
+    if not xplanes:
+        return {}
+    return by_scope(device_events(str(xplanes[-1])), hlo_sources(hlo_text), PARTS, KINDS, steps)
