@@ -144,10 +144,8 @@ def main():
               "ctrl_hz": sys_.cfg.ctrl_hz, "metrics": mcfg, "bad_action_lanes": sweep.bad_action_lanes(out)}
     outdir = Path(args.out)
     fb.write(outdir, config, rows, demo, out, demo_out, sys_.cfg.ctrl_dt)
-    if (bad := sweep.bad_action_error(rows)):  # a policy that emits NaN/inf failed the run, whatever the rows say
-        print(f"four_block.py: {'warning' if args.allow_bad_actions else 'error'}: {bad}", file=sys.stderr)
-        if not args.allow_bad_actions:
-            sys.exit(3)
+    if (code := sweep.bad_action_exit(rows, args.allow_bad_actions, "four_block.py")):  # NaN/inf actions failed the run
+        sys.exit(code)
     for f in (fs[:2] if args.video_f is None else args.video_f):
         from ptejax.studies import video
         video.policy_video(args.policy, "four", "all", f, args.m, args.seed, outdir / f"episode_f{f:02d}.mp4",

@@ -153,10 +153,8 @@ def main():
     io.write_csv(outdir / "table.csv", rows)
     io.write_csv(outdir / "episodes.csv", sweep.episode_rows(out))
     plot(rows, outdir / "sweep.png")
-    if (bad := sweep.bad_action_error(rows)):  # a policy that emits NaN/inf failed the run, whatever the rows say
-        print(f"sweep_f.py: {'warning' if args.allow_bad_actions else 'error'}: {bad}", file=sys.stderr)
-        if not args.allow_bad_actions:
-            sys.exit(3)
+    if (code := sweep.bad_action_exit(rows, args.allow_bad_actions, "sweep_f.py")):  # NaN/inf actions failed the run
+        sys.exit(code)
     if args.videos and args.purpose == "eval":  # videos replay evaluation episodes
         from ptejax.studies import video
         for f in args.f:

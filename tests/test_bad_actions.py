@@ -51,6 +51,18 @@ def test_sweep_rows_count_the_lanes_with_non_finite_actions():
     assert sweep.bad_action_error(sweep.table(records([False] * 4, [0, 0, 5, 5]), [0, 5])) is None
 
 
+def test_the_exit_status_follows_the_flag(capsys):
+    """sweep.bad_action_exit, what sweep_f.py and four_block.py exit with: 3 and an error line, or with the
+    flag a warning and 0; a clean run prints nothing."""
+    rows = sweep.table(records([True, False], [0, 0]), [0])
+    assert sweep.bad_action_exit(rows, False, "sweep_f.py") == 3
+    assert capsys.readouterr().err.startswith("sweep_f.py: error: 1 lane(s) emitted non-finite actions (pte f=0: 1 of 2)")
+    assert sweep.bad_action_exit(rows, True, "four_block.py") == 0
+    assert capsys.readouterr().err.startswith("four_block.py: warning: 1 lane(s) emitted non-finite actions")
+    assert sweep.bad_action_exit(sweep.table(records([False] * 2, [0, 0]), [0]), False, "sweep_f.py") == 0
+    assert capsys.readouterr().err == ""
+
+
 def test_four_block_rows_count_the_lanes_with_non_finite_actions(tmp_path):
     from test_four_block import _out  # the constructed four-block records
     out = _out() | {"bad_action": np.array([False, False, False, False, True, False, True, False])}
@@ -65,7 +77,8 @@ def test_four_block_rows_count_the_lanes_with_non_finite_actions(tmp_path):
 
 @pytest.mark.slow
 def test_huge_weights_fail_the_sweep_unless_allowed(tmp_path):
-    """Finite weights (3e38, which the loader accepts) whose products overflow: exit 3 naming the lanes and f."""
+    """Finite weights (3e38, which the loader accepts) whose products overflow: exit 3 naming the lanes and f
+    (the --allow-bad-actions path, the same line as a warning and exit 0: test_the_exit_status_follows_the_flag)."""
     policy = broken_policy(tmp_path, "params/head/w", 3e38)
     r = sweep_f(policy, out=tmp_path / "run")
     assert r.returncode == 3, r.stderr[-3000:]
@@ -75,9 +88,6 @@ def test_huge_weights_fail_the_sweep_unless_allowed(tmp_path):
     assert "NON-FINITE ACTIONS in 2 of 2 lanes" in r.stdout
     with open(tmp_path / "run" / "episodes.csv", newline="") as fh:  # written for the post-mortem
         assert [row["bad_action"] for row in csv.DictReader(fh)] == ["True", "True"]
-    ok = sweep_f(policy, "--allow-bad-actions", out=tmp_path / "allowed")
-    assert ok.returncode == 0, ok.stderr[-3000:]
-    assert "sweep_f.py: warning: 2 lane(s) emitted non-finite actions" in ok.stderr
 
 
 @pytest.mark.slow

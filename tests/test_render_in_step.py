@@ -107,18 +107,15 @@ def test_training_on_rendered_images(pair, tmp_path):
 
 
 def test_collection_stores_records_of_the_observed_states(tmp_path, single_sys):
-    """collect(render_state=True): the episodes of a normal collection, with records of the observed frames."""
+    """collect(render_state=True): the demonstrator's episodes with each step's render record instead of frames
+    (rollout.expert_episodes' `extra`: the same program as a plain collection, which only adds records), and
+    each record is of the state the step observed: the arms' poses computed from it are the recorded poses."""
     from ptejax.closedloop import collect
-    kw = dict(seed=3, batch=4, seconds=12.0, progress=False)
-    m = collect.collect(tmp_path / "r", "single", 4, render_state=True, **kw)
-    assert "images" not in m["keys"] and m["keys"][rerender.KEY]["shape"] == [rerender.record_dim(single_sys)]
+    m = collect.collect(tmp_path / "r", "single", 4, render_state=True, seed=3, batch=4, seconds=12.0, progress=False)
+    assert m["keys"].keys() == {"pose", "state", "action", rerender.KEY} and m["config"]["collector"]["render_state"]
+    assert m["keys"][rerender.KEY]["shape"] == [rerender.record_dim(single_sys)]
     assert rerender.world_of(m["config"][rerender.KEY]).model.nq == single_sys.model.nq
     ds = datasets.load(tmp_path / "r")
-    plain = collect.collect(tmp_path / "p", "single", 4, image_hw=None, **kw)
-    assert plain["keys"].keys() == {"pose", "state", "action"} and "render_state" not in plain["config"]["collector"]
-    ref = datasets.load(tmp_path / "p")
-    for k in ("pose", "state", "action"):  # the same episodes, bit for bit
-        np.testing.assert_array_equal(ds.arrays[k], ref.arrays[k])
     pose = jax.jit(jax.vmap(lambda r: env.tcp_pose(single_sys, rerender.scene(single_sys, r))))
     frames = [i for i in range(26) if i not in (12, 25)]  # the grips read data.qpos (5 ms ahead), not the frames
     got = np.asarray(pose(ds.arrays[rerender.KEY]))

@@ -12,10 +12,8 @@ training step renders them at any resolution.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -27,34 +25,11 @@ from ptejax.closedloop import rollout
 IMAGE_HW = (48, 64)  # per-eye (H, W) of the stored images by default
 
 
-def _recording_step(world, plan, state, noise):
-    """rollout.expert_step with the step's render record (of the state it observed) added to its record."""
-    nxt, rec = rollout.expert_step(world, plan, state, noise)
-    return nxt, {**rec, rerender.KEY: rerender.record(world, state)}
-
-
-def _recorded_episode(world, key, condition, steps: int, ecfg):
-    """rollout.expert_episode, each step's record also holding its render record: the same episode."""
-    k_reset, k_plan = jax.random.split(key)
-    state = env.reset(world, k_reset, condition)
-    plan = expert.plan(world, state, k_plan, ecfg)
-    body = functools.partial(_recording_step, world, plan)
-    final, recs = jax.lax.scan(body, state, rollout.dart_noise(world, ecfg, k_plan, steps), length=steps)
-    recs["plan_steps"] = jnp.ceil(expert.duration(plan) * world.cfg.ctrl_hz).astype(jnp.int32)
-    return final, recs
-
-
-@functools.partial(jax.jit, static_argnames=("steps", "ecfg"))
-def recorded_episodes(world, keys, conditions, steps: int, ecfg):
-    """A batch of demonstrator episodes with render records, keys (B, 2) and conditions (B,)."""
-    return jax.vmap(lambda k, c: _recorded_episode(world, k, c, steps, ecfg))(keys, conditions)
-
-
 def collect_batch(world, ecfg, seed: int, start: int, batch: int, render_state: bool = False):
     """Episodes start .. start+batch-1: (episodes dict of (B, T, ...), lengths, seeds, success)."""
     ids = np.arange(start, start + batch)
-    run = recorded_episodes if render_state else rollout.expert_episodes
-    final, recs = run(world, keys.episodes("demo", seed, ids), jnp.asarray(ids % 4), world.cfg.max_steps, ecfg)
+    final, recs = rollout.expert_episodes(world, keys.episodes("demo", seed, ids), jnp.asarray(ids % 4),
+                                          world.cfg.max_steps, ecfg, rerender.step_records if render_state else None)
     obs = recs["obs"]
     episodes = {"pose": obs["pose"], "state": obs["state"], "action": recs["action"]}
     if "images" in obs:

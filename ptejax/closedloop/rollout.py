@@ -21,24 +21,26 @@ from ptejax.pte import executor
 from ptejax.policies import base
 
 
-def expert_step(world: env.World, plan: expert.Plan, state: env.State, noise=None):
+def expert_step(world: env.World, plan: expert.Plan, state: env.State, noise=None, extra=None):
     """Record the observation and the demonstrator's action, then step. Returns (state, record).
 
     With DART noise (2, 6) the env executes expert.perturb(action, noise) but the record keeps the
     clean action: the plan's pose for this step, computed at the current (perturbed) state; being a
     pose target, it is the action that brings the arm back to the plan (DART's corrective label).
+    extra(world, state) -> dict adds records of the observed state (e.g. rerender.record); it only reads.
     """
     action = expert.action(world, plan, state)
-    rec = {"obs": state.obs, "action": action, "done": state.done}
+    rec = {"obs": state.obs, "action": action, "done": state.done, **(extra(world, state) if extra else {})}
     executed = action if noise is None else expert.perturb(action, noise)
     return env.step(world, state, executed), rec
 
 
 def expert_episode(world: env.World, key: jax.Array, condition, steps: int,
-                   ecfg: expert.ExpertConfig = expert.ExpertConfig()):
+                   ecfg: expert.ExpertConfig = expert.ExpertConfig(), extra=None):
     """One demonstrator episode of `steps` control steps: (final state, per-step records).
 
-    The records also hold `plan_steps`, the number of control steps the plan needs (its length).
+    The records also hold `plan_steps`, the number of control steps the plan needs (its length), and
+    whatever `extra` adds at each step (expert_step).
     Keys: reset and plan split from `key`; the DART noise (only when ecfg.dart) from the plan key's
     "dart" stream (expert.plan_keys), so with it off an episode is the one without it, bit for bit.
     """
@@ -46,7 +48,7 @@ def expert_episode(world: env.World, key: jax.Array, condition, steps: int,
     state = env.reset(world, k_reset, condition)
     plan = expert.plan(world, state, k_plan, ecfg)
     noise = dart_noise(world, ecfg, k_plan, steps)  # (steps, 2, 6) or None
-    body = functools.partial(expert_step, world, plan)
+    body = functools.partial(expert_step, world, plan, extra=extra)
     final, recs = jax.lax.scan(body, state, noise, length=steps)
     recs["plan_steps"] = jnp.ceil(expert.duration(plan) * world.cfg.ctrl_hz).astype(jnp.int32)
     return final, recs
@@ -59,11 +61,11 @@ def dart_noise(world: env.World, ecfg: expert.ExpertConfig, k_plan: jax.Array, s
     return expert.dart_noise(ecfg, expert.plan_keys(k_plan)["dart"], steps, world.cfg.ctrl_dt)
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "ecfg"))
+@functools.partial(jax.jit, static_argnames=("steps", "ecfg", "extra"))
 def expert_episodes(world: env.World, keys: jax.Array, conditions: jax.Array, steps: int,
-                    ecfg: expert.ExpertConfig = expert.ExpertConfig()):
-    """A batch of demonstrator episodes, keys (B, 2) and conditions (B,)."""
-    run = lambda k, c: expert_episode(world, k, c, steps, ecfg)
+                    ecfg: expert.ExpertConfig = expert.ExpertConfig(), extra=None):
+    """A batch of demonstrator episodes, keys (B, 2) and conditions (B,); extra as in expert_step."""
+    run = lambda k, c: expert_episode(world, k, c, steps, ecfg, extra)
     return jax.vmap(run)(keys, conditions)
 
 

@@ -8,6 +8,8 @@ Wilson intervals, the speed-up over the first f, and the failure kinds by name.
 """
 from __future__ import annotations
 
+import sys
+
 import jax
 import numpy as np
 
@@ -116,6 +118,15 @@ def bad_action_error(rows: list[dict]) -> str | None:
                       for r in bad)
     return (f"{sum(r['bad_action'] for r in bad)} lane(s) emitted non-finite actions ({where}): the policy failed "
             "there, so these rows are no result (--allow-bad-actions to carry on)")
+
+
+def bad_action_exit(rows: list[dict], allow: bool, prog: str) -> int:
+    """A command's exit status for its rows: 3 (and the error line on stderr) if a lane emitted non-finite
+    actions, 0 otherwise; with allow, the same line as a warning and 0."""
+    if (bad := bad_action_error(rows)) is None:
+        return 0
+    print(f"{prog}: {'warning' if allow else 'error'}: {bad}", file=sys.stderr)
+    return 0 if allow else 3
 
 
 def episode_rows(out: dict) -> list[dict]:

@@ -100,6 +100,11 @@ def record(world: env.World, state: env.State) -> jax.Array:
     return jnp.concatenate([frame_qpos(world, state.data), state.block_color.astype(jnp.float32), flags])
 
 
+def step_records(world: env.World, state: env.State) -> dict:
+    """{KEY: record}: what a collection adds to each step's record (rollout.expert_step's `extra`)."""
+    return {KEY: record(world, state)}
+
+
 def scene(world: env.World, rec: jax.Array) -> Scene:
     """The renderer's view of a record: kinematics and camera frames at its qpos, its colours and lights."""
     nq, n = int(world.model.nq), world.cfg.n_blocks
