@@ -24,8 +24,8 @@ for row in $ROWS; do
     no_aux) flags="$BB $TF" ;;  scratch) flags="$AUX" ;;
     *) log "unknown row $row (allowed: full no_tf no_bb no_aux scratch)"; continue ;;
   esac
-  grep -qs "\"step\": $STEPS," $R/$row/ckpt/ckpt.json || run $(( 130 + SLACK )) python experiments/train_act.py --data $DATA --out $R/$row --preset small --images --no-state \
-    --image-size 64x48 $flags --bf16 --batch $BATCH --lr 3e-4 --warmup 300 --steps $STEPS --steps-per-call 10 --no-progress
+  grep -qs "\"step\": $STEPS," $R/$row/ckpt/ckpt.json || run $(( 230 + SLACK )) python experiments/train_act.py --data $DATA --out $R/$row --preset small --images --no-state \
+    --image-size 64x48 $flags --bf16 --batch $BATCH --lr 3e-4 --warmup 300 --steps $STEPS --steps-per-call 10 --no-progress --resume
   grep -qs "\"step\": $STEPS," $R/$row/ckpt/ckpt.json || { log "$row is not trained to $STEPS steps: stop"; exit 0; }
   run $(( 110 + SLACK )) python experiments/sweep_f.py --policy $R/$row --f 0 --episodes $EPISODES --condition all \
     --variants pte --videos 0 --full --purpose select --seed 0 --out $R/${row}_f0
