@@ -98,23 +98,3 @@ def test_nan_weights_never_give_an_ordinary_row(tmp_path):
     last = r.stderr.strip().splitlines()[-1]
     assert (r.returncode, last.startswith("sweep_f.py: error: ")) in ((2, True), (3, True)), r.stderr[-3000:]
     assert ("params/head/b" in last and "non-finite" in last) if r.returncode == 2 else "non-finite actions" in last
-
-
-@pytest.mark.slow
-def test_nan_weights_are_counted_by_the_rollout(single_sys, shipped_policy):
-    """The package path itself (no loader): NaN in one bias flags every lane; the same lanes clean flag none."""
-    import jax
-    from ptejax.pte import executor
-    from ptejax.closedloop import rollout
-    params, cfg, norm = shipped_policy
-    fs = np.array([0, 0, 10, 10])
-    nan = jax.tree_util.tree_map_with_path(
-        lambda p, x: x.at[0].set(np.nan) if checkpoint.key_name(p[-1]) == "b" and checkpoint.key_name(p[-2]) == "head"
-        else x, params)
-
-    def rows(p):
-        out = rollout.policy_episodes(single_sys, saved.spec(SHIPPED, cfg), p, norm, sweep.episode_keys(0, range(4)),
-                                      np.arange(4) % 4, executor.lanes(fs, 0.05), 40, hook=rollout.LastObs())
-        return sweep.table(dict(out, f=fs, variant=np.zeros(4, int)), [0, 10])
-    assert [r["bad_action"] for r in rows(nan)] == [2, 2]
-    assert [r["bad_action"] for r in rows(params)] == [0, 0]

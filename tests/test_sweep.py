@@ -1,8 +1,11 @@
 """The f-sweep rollout end to end on CPU with the shipped (trained) policy: the same code path as on the GPU.
 
 Outcomes of short episodes are equal by construction (nothing succeeds in 40 steps), so these tests
-compare trajectories: the final TCP poses and block states of every lane, read by a rollout hook.
+compare trajectories: every step's joint positions, controls and pose targets and the final TCP poses and
+block states of every lane, read by a rollout hook. The in-process tests run ONE compiled program (4 lanes,
+STEPS steps, the Trajectory hook, perception errors given): keys, conditions, f, params and errors are its inputs.
 """
+import dataclasses
 import json
 import os
 import subprocess
@@ -74,13 +77,25 @@ def test_sharded_sweep_matches_single_device():
     assert np.abs(p1[4] - p1[0]).max() > 1e-3  # other episodes, other trajectories
 
 
+@dataclasses.dataclass(frozen=True)
+class Trajectory(rollout.LastObs):
+    """LastObs, and each step's joint positions, actuator controls and pose target (the whole trajectory)."""
+
+    def update(self, world, h, carry):
+        d = carry.state.data
+        return h, {"qpos": d.qpos, "ctrl": d.ctrl, "target": carry.state.target}
+
+
 @pytest.fixture(scope="module")
 def sweep_run(single_sys, shipped_policy):
+    """run(seed, fs, ...): 4 lanes of the shipped state policy (episodes 0-3 of `seed` unless keys are given)."""
     params, cfg, norm = shipped_policy
     spec = act_policy.ACTPolicy(cfg)
-    run = lambda seed, fs: rollout.policy_episodes(single_sys, spec, params, norm, sweep.episode_keys(seed, range(4)),
-                                                   np.arange(4) % 4, executor.lanes(np.array(fs), 0.05), STEPS,
-                                                   hook=rollout.LastObs())
+
+    def run(seed, fs, keys=None, conditions=np.arange(4) % 4, p=params, bias=np.zeros((4, 1, 3), np.float32)):
+        keys = sweep.episode_keys(seed, range(4)) if keys is None else keys
+        return rollout.policy_episodes(single_sys, spec, p, norm, keys, conditions, executor.lanes(np.array(fs), 0.05),
+                                       STEPS, hook=Trajectory(), biases=bias)
     return run, spec, params, norm
 
 
@@ -88,8 +103,9 @@ def sweep_run(single_sys, shipped_policy):
 def test_same_seed_same_trajectories(sweep_run):
     run = sweep_run[0]
     a, b, c = run(1, FS), run(1, FS), run(2, FS)
-    for k in a:
-        np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     pose = np.asarray(a["last_pose"])
     assert np.abs(np.asarray(c["last_pose"]) - pose).max() > 1e-3  # another seed, other episodes
     # f = 10 looks ahead: by step 40 its arm is elsewhere than f = 0's on the same episode
@@ -100,13 +116,13 @@ def test_same_seed_same_trajectories(sweep_run):
 
 
 @pytest.mark.slow
-def test_a_perception_error_moves_the_reach_with_it(single_sys, sweep_run):
-    """A policy told the block is 3 cm off reaches toward where it is told; zero error is no error, bit for bit."""
-    run, spec, params, norm = sweep_run
+def test_a_perception_error_moves_the_reach_with_it(sweep_run):
+    """A policy told the block is 3 cm off reaches toward where it is told; a lane's error moves that lane only
+    (the lanes without one, beside lanes with one, are their error-free selves bit for bit)."""
+    run = sweep_run[0]
     bias = np.zeros((4, 1, 3), np.float32)
     bias[0, 0, 0], bias[1, 0, 1] = 0.03, -0.03
-    seen = rollout.policy_episodes(single_sys, spec, params, norm, sweep.episode_keys(1, range(4)), np.arange(4) % 4,
-                                   executor.lanes(np.zeros(4, int), 0.05), STEPS, hook=rollout.LastObs(), biases=bias)
+    seen = run(1, [0, 0, 0, 0], bias=bias)
     truth = run(1, [0, 0, 0, 0])
     tcp = lambda o: np.asarray(o["last_pose"]).reshape(4, 2, 13)[:, :, :3]  # (episode, arm, xyz)
     moved = tcp(seen) - tcp(truth)
@@ -114,6 +130,34 @@ def test_a_perception_error_moves_the_reach_with_it(single_sys, sweep_run):
         along = moved[e] @ bias[e, 0] / 0.03 ** 2  # (2,) per arm, 1 = all of it
         assert 0.5 < along.max() < 1.2, moved[e]
     np.testing.assert_array_equal(moved[2:], 0.0)
+
+
+@pytest.mark.slow
+def test_identical_lanes_identical_trajectories(sweep_run):
+    """Two identical lanes in one program give bit-identical trajectories on the CPU; a lane unlike them does not."""
+    run = sweep_run[0]
+    keys = jax.random.split(jax.random.PRNGKey(7), 4)
+    keys = keys.at[2].set(keys[0])  # lanes 0 and 2: same key, condition and f; lane 1 differs in all three
+    trace = {k: np.asarray(v) for k, v in run(None, [5, 0, 5, 10], keys=keys, conditions=np.array([1, 2, 1, 3]))["trace"].items()}
+    assert trace["qpos"].shape[:2] == (4, STEPS)
+    for k, v in trace.items():
+        assert np.array_equal(v[0], v[2]), f"{k}: lanes 0 and 2 differ by {np.abs(v[0] - v[2]).max()}"
+        assert not np.array_equal(v[0], v[1]), f"{k}: lane 1 (another episode) equals lane 0"
+    assert np.abs(trace["qpos"][0, -1] - trace["qpos"][0, 0]).max() > 1e-3  # the arms moved: the records say something
+
+
+@pytest.mark.slow
+def test_nan_weights_are_counted_by_the_rollout(sweep_run):
+    """The package path itself (no loader): NaN in one bias flags every lane; the same lanes clean flag none."""
+    from ptejax.util import checkpoint
+    run, _, params, _ = sweep_run
+    fs = np.array([0, 0, 10, 10])
+    nan = jax.tree_util.tree_map_with_path(
+        lambda p, x: x.at[0].set(np.nan) if checkpoint.key_name(p[-1]) == "b" and checkpoint.key_name(p[-2]) == "head"
+        else x, params)
+    rows = lambda p: sweep.table(dict(run(0, fs, p=p), f=fs, variant=np.zeros(4, int)), [0, 10])
+    assert [r["bad_action"] for r in rows(nan)] == [2, 2]
+    assert [r["bad_action"] for r in rows(params)] == [0, 0]
 
 
 def test_bad_lanes_are_refused(single_sys, sweep_run):
