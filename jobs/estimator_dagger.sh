@@ -19,7 +19,8 @@
 # OBATCH: on-policy episodes a batch (480 at once ran an H100 out of memory, a 29.9 GiB allocation; 160 take 70 s).
 # PURPOSE / SELECT_SEED (single block): whose resets each round is measured on, select (default: apart from every
 #   evaluation seed, so the round chosen on them leaves the evaluation seeds clean) or eval. MEASURE0=0: round 0
-#   (the starting estimator) is not measured; TABLE1=0: no Table 1 of the last round.
+#   (the starting estimator) is not measured; TABLE1=0: no Table 1 of the last round; ROUNDS_MEASURED=0: no round
+#   is measured here (the estimators come back: measure them elsewhere, or call again without it on the warm machine).
 # HIDDEN: the estimator readout's hidden units (0: linear). KEYPOINTS: K spatial-softmax keypoints an eye
 #   read instead of the flattened grid (0: the grid; ptejax/nn/keypoints.py). POS_STD: one normalisation scale (m) for block positions.
 # POSED: more resets with the arms posed at random about home (on four blocks, for untouched blocks with the arms
@@ -58,8 +59,8 @@ train() {  # train OUT INIT_FLAGS...: the estimator on every set so far (not beg
   run $(( TRAIN_S + SLACK )) python experiments/train_estimator.py --data $sets --held $HELD --resets $RESETS --posed-resets $POSED \
     --every $EVERY --steps $STEPS --batch $BATCH --lr 5e-4 --steps-per-call $NPC --max-seconds $TRAIN_S --hidden $HIDDEN --keypoints $KEYPOINTS ${POS_STD:+--position-std $POS_STD} "${@:2}" \
     --compose $POLICY --out $1; }
-measure() {  # measure POLICY OUT: f = 0 over the four conditions
-  [ -f $2/results.json ] && return
+measure() {  # measure POLICY OUT: f = 0 over the four conditions (ROUNDS_MEASURED=0: left for later, e.g. the CPU)
+  [ -f $2/results.json ] || [ "${ROUNDS_MEASURED:-1}" = 0 ] && return
   if [ $TASK = four ]; then run $(( 100 + SLACK )) python experiments/four_block.py --policy $1 --f 0 --sweep \
       --episodes $ALL_EPISODES --batch $ALL_EPISODES --expert-episodes 0 ${EP_S:+--seconds $EP_S} --video-f --full --out $2
   else run $(( 50 + SLACK )) python experiments/sweep_f.py --policy $1 --f 0 --episodes $ALL_EPISODES \
