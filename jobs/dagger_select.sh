@@ -8,10 +8,10 @@
 #     selection episodes (keys.episode("select", 0, e)) instead of evaluation seed 0's, no Table 1.
 #  3. The round with the most selection successes (the earliest on a tie), its estimator before
 #     assets/policy_state_1000 (the composition assets/policy_camera ships), on clean evaluation seeds 0 and 1.
-#   carry: [".whl"];  OUT=$OUT bash jobs/dagger_select.sh      (the same command again resumes)
+#   carry: [".whl"];  OUT=$OUT bash jobs/dagger_select.sh      (the same command again resumes; DETS="": no step 1)
 set -uo pipefail
 R=${R:-runs/dagger_select}; . jobs/lib.sh
-SLACK=${SLACK:-0}; EVAL_EPISODES=${EVAL_EPISODES:-200}; DETS=${DETS:-100 400}
+SLACK=${SLACK:-0}; EVAL_EPISODES=${EVAL_EPISODES:-200}; DETS=${DETS-100 400}
 for b in $DETS; do
   [ -f $R/det_b$b/results.json ] || run $(( 130 + SLACK )) python experiments/sweep_f.py --policy assets/policy_camera --f 0 \
     --condition all --videos 0 --full --seed 0 --episodes $b --out $R/det_b$b
