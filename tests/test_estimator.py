@@ -70,7 +70,8 @@ def test_hidden_readout_reads_the_left_of_two_squares():
     err = {}
     for hidden in (0, 64):
         cfg = tiny(cnn_channels=(8, 8), estimator_hidden=hidden)
-        res = estimator.fit(jax.random.PRNGKey(0), cfg, estimator.EstimatorConfig(steps=600, batch=32, lr=3e-3,
+        # batch 16: half the time of 32, and the gap wider (err ratio 0.47 / 0.44 for keys 0 / 1, dev CPU)
+        res = estimator.fit(jax.random.PRNGKey(0), cfg, estimator.EstimatorConfig(steps=600, batch=16, lr=3e-3,
                                                                                   steps_per_call=50), images, state, norm)
         err[hidden] = np.abs(estimator.predict(res["params"], cfg, norm, held)[:, 0] - held_state[:, 0]).mean()
     blind = np.abs(norm["mean"][0] - held_state[:, 0]).mean()
