@@ -11,10 +11,7 @@ The ACT buffer is skipped where it would not fit in --mem-fraction of the backen
 
 import argparse
 import dataclasses
-import datetime
-import json
 import os
-import platform
 import statistics
 import time
 
@@ -22,7 +19,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from ptejax.util import cli, cpu
+from ptejax.util import cli, cpu, io, machine
 from ptejax.pte import ensemble as E
 
 
@@ -181,18 +178,13 @@ def main():
     """Run, print, and write JSON."""
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     cfg = parse_args()
-    dev = jax.devices()[0]
-    print(f"backend {jax.default_backend()}, device {dev.device_kind}, jax {jax.__version__}, "
-          f"{os.cpu_count()} CPUs")
+    m = machine.describe()
+    print(machine.line(m))
     rows = run_all(cfg)
     print_table(rows, cfg.env_step_ms)
-    meta = dict(backend=jax.default_backend(), device=dev.device_kind, jax=jax.__version__,
-                cpus=os.cpu_count(), host=platform.node(), date=datetime.datetime.now().isoformat(),
-                peak_bytes_in_use=(dev.memory_stats() or {}).get("peak_bytes_in_use"),
+    meta = dict(m, peak_bytes_in_use=(jax.devices()[0].memory_stats() or {}).get("peak_bytes_in_use"),
                 settings=dict(f=0, m=0.01, newest_first=False, **vars(cfg)))
-    os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
-    with open(cfg.out, "w") as fh:
-        json.dump(dict(meta=meta, rows=rows), fh, indent=1)
+    io.write_json(cfg.out, dict(meta=meta, rows=rows))
     print(f"wrote {cfg.out}")
 
 

@@ -12,10 +12,6 @@ render time to the physics time, and the compiled render's temporary memory (a g
 failed to fuse would show here as GBs). Timings are medians of --repeats calls after a warm-up.
 """
 import argparse
-import datetime
-import json
-import os
-import platform
 import statistics
 import time
 
@@ -24,7 +20,7 @@ import jax.numpy as jnp
 from jax import lax
 from ptejax.util.quiet import mjx
 
-from ptejax.util import cli, cpu
+from ptejax.util import cli, cpu, io, machine
 from ptejax.sim import env, render
 
 
@@ -119,22 +115,14 @@ def main():
     """Run every batch, print, write JSON."""
     cpu.pin_if_cpu_only()  # before JAX starts its backend (ptejax/util/cpu.py)
     cfg = parse_args()
-    dev = jax.devices()[0]
-    print(f"backend {jax.default_backend()}, device {dev.device_kind}, jax {jax.__version__}, "
-          f"{os.cpu_count()} CPUs, task {cfg.task}, {cfg.res} per eye x 6 eyes")
+    m = machine.describe()
+    print(f"{machine.line(m)}, task {cfg.task}, {cfg.res} per eye x 6 eyes")
     world = env.make(env.EnvConfig(task=cfg.task))
     rows = []
     for b in cfg.batches:
         rows += bench_batch(world, b, cfg)
         print_rows([r for r in rows if r["batch"] == b])
-    meta = dict(backend=jax.default_backend(), device=dev.device_kind, jax=jax.__version__, cpus=os.cpu_count(),
-                host=platform.node(), date=datetime.datetime.now().isoformat(), settings=vars(cfg),
-                ngeom=int(world.model.ngeom))
-    os.makedirs(os.path.dirname(cfg.out) or ".", exist_ok=True)
-    tmp = cfg.out + ".tmp"
-    with open(tmp, "w") as fh:
-        json.dump(dict(meta=meta, rows=rows), fh, indent=1)
-    os.replace(tmp, cfg.out)
+    io.write_json(cfg.out, dict(meta=dict(m, settings=vars(cfg), ngeom=int(world.model.ngeom)), rows=rows))
     print(f"wrote {cfg.out}")
 
 

@@ -21,10 +21,5 @@ run $(( TRAIN_S + 150 )) python experiments/train_estimator.py --data $DATA --he
   --compose $POLICY --half --out $OUT/estimator
 P=$OUT/estimator/policy
 [ -f $P/ckpt.npz ] || { log "no composed policy: stop"; exit 1; }
-export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45  # two programs on one GPU
-[ $EPISODES -gt 0 ] && run 200 python experiments/sweep_f.py --policy $P --f 0 5 10 15 20 --episodes $EPISODES \
-    --condition basic --videos 0 --full --out $OUT/table1 &
-[ $ALL_EPISODES -gt 0 ] && run 200 python experiments/sweep_f.py --policy $P --f 0 --episodes $ALL_EPISODES \
-    --condition all --videos 0 --full --out $OUT/all0 &
-wait
+table1_and_all0 $P
 log done

@@ -15,3 +15,11 @@ fits() {  # fits N: N s are left before the deadline (a step that a cut would wa
   [ $(( DEADLINE - ($(date +%s) - T0) )) -ge $1 ]; }
 trap pack EXIT
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $R/log.txt
+table1_and_all0() {  # table1_and_all0 POLICY: Table 1 (basic, EPISODES a f) and f = 0 over the four conditions
+  # (ALL_EPISODES) into $OUT/table1 and $OUT/all0, as two programs on one GPU at once; 0 episodes skips either
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
+  [ $EPISODES -gt 0 ] && run 200 python experiments/sweep_f.py --policy $1 --f 0 5 10 15 20 --episodes $EPISODES \
+      --condition basic --videos 0 --full --out $OUT/table1 &
+  [ $ALL_EPISODES -gt 0 ] && run 200 python experiments/sweep_f.py --policy $1 --f 0 --episodes $ALL_EPISODES \
+      --condition all --videos 0 --full --out $OUT/all0 &
+  wait; }
